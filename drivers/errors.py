@@ -1,0 +1,39 @@
+"""One small error hierarchy for the whole application.
+
+Every message should say what happened *and* what the user can do next;
+the CLI prints ``str(error)`` and exits non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class RobotAppError(Exception):
+    """Base of every error robot-app raises on purpose."""
+
+
+class ConfigError(RobotAppError):
+    """A configuration value, argument or input file is unusable."""
+
+
+class GarmentError(ConfigError):
+    """A garment outline (catalogue parameters or a user's file) is unusable."""
+
+
+class CameraError(RobotAppError):
+    """The camera could not be opened, or a frame did not arrive."""
+
+
+class ArmError(RobotAppError):
+    """The arm could not be reached, stopped, or a motion failed."""
+
+
+class SafetyError(ArmError):
+    """A motion was refused or aborted because it would be unsafe."""
+
+
+class CalibrationError(RobotAppError):
+    """A calibration is missing, corrupt, or belongs to other hardware."""
+
+
+class PolicyError(RobotAppError):
+    """A policy could not be loaded or could not produce an action."""

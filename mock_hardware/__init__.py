@@ -1,0 +1,1 @@
+"""mock_hardware package."""

@@ -1,0 +1,75 @@
+"""Every physical parameter of the simulated cell, with the reason for it.
+
+Values were probed with MuJoCo 4.0.1 on a 2-core machine; see
+``bench/bench_sim.py`` for the timings they give. Change them here only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class CellPhysics:
+    # --- integration -------------------------------------------------------
+    # Flex elasticity is refused under the implicit integrators and PGS is
+    # refused with flex. Semi-implicit Euler diverges within 30 ms of lifting
+    # a vertex of a 400-vertex garment at any timestep from 2 to 6 ms (its
+    # elastic forces are explicit on ~0.1 g vertices); "discrete" stays
+    # stable at 4-8 ms. 6 ms balances speed against contact stiffness.
+    timestep_s: float = 0.006
+    integrator: str = "discrete"
+    solver: str = "CG"
+    solver_iterations: int = 20
+    solver_tolerance: float = 1e-5
+
+    # --- garment -----------------------------------------------------------
+    # Light cotton jersey is about 150 g/m^2; the mass follows the area.
+    areal_density_kg_m2: float = 0.15
+    # Membrane/bending stiffness of a thin knit: soft enough to fold under
+    # its own weight, stiff enough that a pull drags rather than stretches.
+    young_pa: float = 5.0e3
+    poisson: float = 0.2
+    thickness_m: float = 1.0e-3
+    # Collision half-thickness of the sheet: keeps layers apart and gives
+    # stacked layers a visible height in the depth image.
+    flex_radius_m: float = 0.003
+    elastic_damping: float = 1.0e-3
+    # Which elastic terms the flex computes ("both", "bend", "stretch").
+    # Bending of a thin knit is negligible at this scale while it doubles
+    # the cost of a step (4.7 vs 6.7+ ms on 400 vertices), so stretch only.
+    elastic2d: str = "stretch"
+    # Edges as equality constraints (inextensible, solved implicitly).
+    edge_equality: bool = False
+    # Cloth-cloth friction of cotton on cotton.
+    cloth_friction: float = 0.4
+
+    # --- table -------------------------------------------------------------
+    # Cloth on a laminate table. At 0.1 a pull slides the whole garment and
+    # smooths nothing; at 0.2 the far side stays while the near side moves.
+    table_friction: float = 0.2
+
+    # --- tip ---------------------------------------------------------------
+    # A rubber tip grips fabric (the method relies on tip-cloth >> cloth-table).
+    tip_friction: float = 1.5
+    tip_radius_m: float = 0.01
+    tip_mass_kg: float = 0.2
+    # Position servo of the slide joints (a UR in position control is very stiff).
+    tip_kp: float = 2000.0
+    tip_kv: float = 120.0
+
+    # --- contacts ----------------------------------------------------------
+    # Stiff contacts, so a press is carried by the cloth lying on the table
+    # rather than the tip sinking through it. The time constant is clamped
+    # by MuJoCo to 2 timesteps; 0.012 is that limit at 6 ms.
+    contact_solref_s: float = 0.012
+    contact_solimp: tuple[float, float, float] = (0.99, 0.99, 0.001)
+
+    # --- grasping during crumpling ------------------------------------------
+    grasp_solref_s: float = 0.02
+
+    def garment_mass_kg(self, area_m2: float) -> float:
+        return self.areal_density_kg_m2 * area_m2
+
+
+DEFAULT_PHYSICS = CellPhysics()

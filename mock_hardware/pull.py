@@ -1,0 +1,133 @@
+"""The force-limited pull primitive, executed by the simulated tip.
+
+Descend at the start point until the tip touches, then press with a set
+force (force mode on z) and slide in a straight line in x, y,
+lift, and let the cloth settle. The same sequence the UR driver runs with
+``moveUntilContact`` and force mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.types import PullResult
+from mock_hardware.cell import SimCell
+
+
+@dataclass(frozen=True)
+class SimPullConfig:
+    press_force_n: float = 3.0
+    # Contact is declared at this force during the descent (moveUntilContact).
+    contact_force_n: float = 1.0
+    # Abort the slide when the press (normal) force exceeds this.
+    hard_force_limit_n: float = 15.0
+    approach_clearance_m: float = 0.015  # above the garment under the start point
+    descend_speed_m_s: float = 0.1
+    slide_speed_m_s: float = 0.3
+    lift_height_m: float = 0.04
+    settle_time_s: float = 0.5
+    # Below the table by this much without contact: nothing to press on.
+    max_overtravel_m: float = 0.005
+    # Low enough that the tip follows the cloth down a fold within a step or two.
+    force_mode_damping_n_s_m: float = 5.0
+
+
+def sim_pull(
+    cell: SimCell,
+    start_xy_m: np.ndarray,
+    theta_rad: float,
+    distance_m: float,
+    config: SimPullConfig = SimPullConfig(),
+    settle: bool = True,
+) -> PullResult:
+    """Execute one pull on the table plane (world frame, z up)."""
+    dt = cell.dt
+    times: list[float] = []
+    forces: list[float] = []
+    tcps: list[np.ndarray] = []
+
+    def advance() -> np.ndarray:
+        cell.step()
+        force = cell.tip_contact_force()
+        times.append(float(cell.data.time))
+        forces.append(float(force[2]))
+        tcps.append(cell.tcp_xyz)
+        return force
+
+    start = np.asarray(start_xy_m, dtype=float)
+    radius = cell.physics.tip_radius_m
+    top = cell.surface_height_m(start) + config.approach_clearance_m + radius
+    cell.teleport_tip(np.array([start[0], start[1], top]))
+
+    # 1. Descend until contact (moveUntilContact), then press by force.
+    setpoint = np.array([start[0], start[1], top])
+    contact = False
+    while cell.tcp_xyz[2] > -config.max_overtravel_m:
+        setpoint[2] = max(setpoint[2] - config.descend_speed_m_s * dt, radius - 2 * config.max_overtravel_m)
+        cell.set_tip_target(setpoint)
+        if advance()[2] >= config.contact_force_n:
+            contact = True
+            break
+        if setpoint[2] <= radius - 2 * config.max_overtravel_m and len(times) * dt > 1.0:
+            break  # the servo has had time to get there: nothing under the tip
+    if not contact:
+        _lift_and_park(cell, config)
+        return _result(False, False, 0.0, times, forces, tcps, "no contact: the tip went below the table surface without touching anything")
+    cell.force_mode(config.press_force_n, config.force_mode_damping_n_s_m)
+    for _ in range(int(0.08 / dt)):
+        advance()
+
+    # 2. Slide in x, y by position while z holds the press force.
+    direction = np.array([np.cos(theta_rad), np.sin(theta_rad)])
+    slide_start = cell.tcp_xyz[:2].copy()
+    n = max(1, int(distance_m / config.slide_speed_m_s / dt))
+    reason = ""
+    for k in range(1, n + 1):
+        setpoint[:2] = start + direction * distance_m * k / n
+        cell.set_tip_target(setpoint)
+        force = advance()
+        if force[2] > config.hard_force_limit_n:
+            reason = f"press force {force[2]:.1f} N exceeded the hard limit {config.hard_force_limit_n:.1f} N"
+            break
+    # Let the servo catch up with the last setpoint before lifting.
+    if not reason:
+        for _ in range(int(0.05 / dt)):
+            advance()
+    slid = float(np.linalg.norm(cell.tcp_xyz[:2] - slide_start))
+
+    # 3. Lift, park out of view, settle.
+    _lift_and_park(cell, config)
+    if settle:
+        cell.settle(max_time_s=config.settle_time_s, min_time_s=0.05)
+    return _result(True, not reason, slid, times, forces, tcps, reason)
+
+
+def _lift_and_park(cell: SimCell, config: SimPullConfig) -> None:
+    cell.position_mode()
+    target = cell.tip_xyz
+    target[2] += config.lift_height_m
+    cell.set_tip_target(target)
+    cell.step(max(1, int(0.1 / cell.dt)))
+    cell.park_tip()
+
+
+def _result(
+    contact: bool,
+    completed: bool,
+    slid: float,
+    times: list[float],
+    forces: list[float],
+    tcps: list[np.ndarray],
+    reason: str,
+) -> PullResult:
+    return PullResult(
+        contact_made=contact,
+        completed=completed,
+        distance_slid_m=slid,
+        time_s=np.asarray(times),
+        force_n=np.asarray(forces),
+        tcp_xyz=np.asarray(tcps).reshape(-1, 3),
+        stop_reason=reason,
+    )

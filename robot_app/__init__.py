@@ -1,0 +1,1 @@
+"""robot_app package."""
