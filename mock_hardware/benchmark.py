@@ -1,0 +1,89 @@
+"""Wall-time figures of the simulated cell on this machine."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from mock_hardware.cell import SimCell
+from mock_hardware.crumple import crumple
+from mock_hardware.garments import catalogue_outline
+from mock_hardware.pull import sim_pull
+from mock_hardware.render import CellRenderer
+
+
+def random_pull_on_garment(cell: SimCell, rng: np.random.Generator) -> tuple[np.ndarray, float, float]:
+    """A pull starting on a random top-layer garment point, uniform direction."""
+    verts = cell.vertices
+    top = verts[verts[:, 2] >= np.percentile(verts[:, 2], 30)]
+    start = top[rng.integers(len(top)), :2]
+    return start, float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(0.03, 0.2))
+
+
+def labelled_samples(garment: str, vertices: int, samples: int, seed: int) -> dict[str, list[float]]:
+    """Crumple once, then time restore + pull + settle + render + coverage per sample."""
+    times: dict[str, list[float]] = {"crumple": [], "pull": [], "render": [], "coverage": [], "sample": []}
+    cell = SimCell(catalogue_outline(garment), target_vertices=vertices)
+    rng = np.random.default_rng(seed)
+    with CellRenderer(cell) as renderer:
+        t = time.perf_counter()
+        crumple(cell, "hard", seed)
+        times["crumple"].append(time.perf_counter() - t)
+        snap = cell.snapshot()
+        renderer.rgb()  # first render compiles shaders; not a per-sample cost
+        for _ in range(samples):
+            t0 = time.perf_counter()
+            cell.restore(snap)
+            cov0 = cell.coverage()
+            start, theta, dist = random_pull_on_garment(cell, rng)
+            t1 = time.perf_counter()
+            sim_pull(cell, start, theta, dist)
+            t2 = time.perf_counter()
+            renderer.rgb()
+            renderer.garment_mask()
+            t3 = time.perf_counter()
+            _ = cell.coverage() - cov0
+            t4 = time.perf_counter()
+            times["pull"].append(t2 - t1)
+            times["render"].append(t3 - t2)
+            times["coverage"].append((t4 - t3) + (t1 - t0))
+            times["sample"].append(t4 - t0)
+    return times
+
+
+def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
+    garment, vertices, samples, seed = args
+    t = time.perf_counter()
+    out = labelled_samples(garment, vertices, samples, seed)
+    elapsed = time.perf_counter() - t - sum(out["crumple"])
+    return samples, elapsed
+
+
+def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo: Callable[[str], None] = print) -> dict:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    t = labelled_samples(garment, vertices, samples, seed=0)
+    med = {k: statistics.median(v) for k, v in t.items()}
+    echo(f"simulated cell, {garment}, {vertices}-vertex target, one process, {samples} samples")
+    echo(f"  crumple (hard)        {med['crumple']:.2f} s")
+    for key in ("pull", "render", "coverage", "sample"):
+        vals = t[key]
+        echo(f"  {key:<21} median {med[key] * 1000:7.1f} ms   min {min(vals) * 1000:7.1f}   max {max(vals) * 1000:7.1f}")
+    result = {"median_s": med}
+    if workers > 1:
+        one_rate = samples / sum(t["sample"])
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            t0 = time.perf_counter()
+            runs = list(pool.map(_worker, [(garment, vertices, samples, 100 + i) for i in range(workers)]))
+            wall = time.perf_counter() - t0
+        total = sum(n for n, _ in runs)
+        per_worker = [n / e for n, e in runs]
+        rate = sum(per_worker)
+        echo(f"  {workers} workers: {rate:.2f} samples/s (one worker {one_rate:.2f}); speed-up {rate / one_rate:.2f}x "
+             f"({total} samples in {wall:.1f} s wall, crumpling included)")
+        result["speedup"] = rate / one_rate
+    return result

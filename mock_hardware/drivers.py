@@ -1,0 +1,104 @@
+"""Mock camera and mock arm over the simulated cell (the drivers contracts)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.errors import SafetyError
+from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
+from mock_hardware.cell import SimCell
+from mock_hardware.pull import SimPullConfig, sim_pull
+from mock_hardware.render import CellRenderer
+
+
+class MockCamera:
+    """The cell's overhead camera. The robot base frame is the world frame."""
+
+    serial = "sim"
+
+    def __init__(self, cell: SimCell) -> None:
+        self.cell = cell
+        self._renderer: CellRenderer | None = None
+
+    def connect(self) -> None:
+        if self._renderer is None:
+            self._renderer = CellRenderer(self.cell)
+
+    def disconnect(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> "MockCamera":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.cell.camera.intrinsics()
+
+    @property
+    def T_base_camera(self) -> np.ndarray:
+        return self.cell.camera.T_world_camera()
+
+    def capture(self) -> Frame:
+        self.connect()
+        assert self._renderer is not None
+        return self._renderer.frame()
+
+    def ground_truth_mask(self) -> np.ndarray:
+        """The simulator's own garment mask (for checking segmentation)."""
+        self.connect()
+        assert self._renderer is not None
+        return self._renderer.garment_mask()
+
+
+class MockArm:
+    """The simulated tip, executing pulls with the simulated force control."""
+
+    identity = "sim"
+
+    def __init__(self, cell: SimCell, config: SimPullConfig = SimPullConfig(), workspace_m: float | None = None) -> None:
+        self.cell = cell
+        self.config = config
+        # Half-size of the square the tip may work in, centred on the table.
+        self.workspace_m = workspace_m if workspace_m is not None else 0.6
+
+    def connect(self) -> None:
+        self.cell.park_tip()
+
+    def disconnect(self) -> None:
+        self.cell.park_tip()
+
+    def __enter__(self) -> "MockArm":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def tcp_pose(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = self.cell.tcp_xyz
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool z pointing down
+        return T
+
+    def move_clear(self) -> None:
+        self.cell.park_tip()
+
+    def pull(self, command: PullCommand) -> PullResult:
+        start = np.asarray(command.start_base, dtype=float)
+        direction = np.asarray(command.direction_base, dtype=float)
+        end = start[:2] + direction[:2] * command.distance_m
+        for name, point in (("start", start[:2]), ("end", end)):
+            if np.any(np.abs(point) > self.workspace_m):
+                raise SafetyError(
+                    f"pull {name} ({point[0]:.3f}, {point[1]:.3f}) m is outside the workspace "
+                    f"(+-{self.workspace_m:.2f} m); choose another action"
+                )
+        theta = float(np.arctan2(direction[1], direction[0]))
+        config = SimPullConfig(**{**self.config.__dict__, "press_force_n": command.press_force_n})
+        return sim_pull(self.cell, start[:2], theta, command.distance_m, config)

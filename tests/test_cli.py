@@ -1,0 +1,55 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "robot_app.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+
+
+def test_every_command_has_help():
+    for args in (["--help"], ["sim", "--help"], ["sim", "show", "--help"], ["sim", "pull", "--help"], ["bench", "sim", "--help"]):
+        result = run_cli(*args)
+        assert result.returncode == 0, result.stderr
+        assert "Usage" in result.stdout
+
+
+def test_sim_show_writes_the_three_panels_and_prints_coverage(tmp_path):
+    out = tmp_path / "scene.png"
+    result = run_cli("sim", "show", "--garment", "towel", "--difficulty", "easy", "--seed", "3", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    image = cv2.imread(str(out))
+    assert image.shape == (480, 3 * 640, 3)
+    state = float(result.stdout.split("coverage (simulator state)")[1].split()[0])
+    image_cov = float(result.stdout.split("coverage (image mask)")[1].split()[0])
+    assert 0.4 < state < 1.0 and abs(state - image_cov) < 0.02
+
+
+def test_sim_pull_on_a_user_outline_reports_the_change(tmp_path):
+    garment = tmp_path / "square.json"
+    garment.write_text(json.dumps({"name": "napkin", "polygon_m": [[0, 0], [0.4, 0], [0.4, 0.4], [0, 0.4]]}))
+    out = tmp_path / "pull.png"
+    # Flat napkin at the image centre; pull 10 cm to the right from its middle.
+    result = run_cli(
+        "sim", "pull", "--garment-file", str(garment), "--difficulty", "flat", "--x", "320", "--y", "240",
+        "--theta", "0", "--distance", "0.1", "--out", str(out),
+    )
+    assert result.returncode == 0, result.stderr
+    assert "contact yes" in result.stdout and "coverage" in result.stdout
+    assert cv2.imread(str(out)).shape == (480, 2 * 640, 3)
+
+
+def test_bad_garment_file_is_a_clear_error_not_a_traceback(tmp_path):
+    bad = tmp_path / "bowtie.json"
+    bad.write_text(json.dumps({"polygon_m": [[0, 0], [0.4, 0.4], [0.4, 0], [0, 0.4]]}))
+    result = run_cli("sim", "show", "--garment-file", str(bad), "--out", str(tmp_path / "x.png"))
+    assert result.returncode == 2
+    assert "not a simple closed polygon" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+
+from mock_hardware.benchmark import random_pull_on_garment
+from mock_hardware.cell import SimCell
+from mock_hardware.garments import catalogue_outline
+from mock_hardware.pull import SimPullConfig, sim_pull
+
+
+def _edge_pulls(cell, rng, n, outward=True):
+    """Start near the garment's outer edge, pull away from (or towards) its centre."""
+    verts = cell.vertices
+    centre = verts[:, :2].mean(axis=0)
+    radial = np.linalg.norm(verts[:, :2] - centre, axis=1)
+    far = np.argsort(-radial)[:40]
+    for index in rng.choice(far, n, replace=False):
+        out = verts[index, :2] - centre
+        out /= np.linalg.norm(out)
+        start = verts[index, :2] - 0.03 * out
+        theta = float(np.arctan2(out[1], out[0])) + (0.0 if outward else np.pi)
+        yield start, theta
+
+
+def test_outward_edge_pulls_raise_coverage_on_average(hard_tshirt_snapshots):
+    cell, snaps = hard_tshirt_snapshots
+    rng = np.random.default_rng(0)
+    gains = []
+    for snap in snaps:
+        cell.restore(snap)
+        pulls = list(_edge_pulls(cell, rng, 3))
+        for start, theta in pulls:
+            cell.restore(snap)
+            before = cell.coverage()
+            result = sim_pull(cell, start, theta, 0.15)
+            assert result.contact_made
+            gains.append(cell.coverage() - before)
+    assert np.mean(gains) > 0.02
+
+
+def test_inward_pull_on_a_flat_garment_lowers_coverage():
+    cell = SimCell(catalogue_outline("towel"))
+    cell.settle(0.2)
+    rng = np.random.default_rng(1)
+    losses = []
+    snap = cell.snapshot()
+    for start, theta in _edge_pulls(cell, rng, 3, outward=False):
+        cell.restore(snap)
+        sim_pull(cell, start, theta, 0.15)
+        losses.append(cell.coverage() - 1.0)
+    assert np.mean(losses) < -0.02
+
+
+def test_pull_reports_contact_force_profile_and_distance(hard_tshirt_snapshots):
+    cell, snaps = hard_tshirt_snapshots
+    cell.restore(snaps[1])
+    start, theta = next(_edge_pulls(cell, np.random.default_rng(2), 1))
+    config = SimPullConfig(press_force_n=3.0, hard_force_limit_n=40.0)
+    result = sim_pull(cell, start, theta, 0.12, config)
+    assert result.contact_made and result.completed and result.stop_reason == ""
+    assert result.distance_slid_m == pytest.approx(0.12, abs=0.02)
+    assert len(result.time_s) == len(result.force_n) == len(result.tcp_xyz) > 10
+    assert result.max_force_n < config.hard_force_limit_n
+    # The tip ends the pull out of the camera's view.
+    assert abs(cell.tip_xyz[1]) > cell.camera.view_extent_m[1] / 2
+
+
+def test_pull_stops_on_the_hard_force_limit(hard_tshirt_snapshots):
+    cell, snaps = hard_tshirt_snapshots
+    cell.restore(snaps[0])
+    start, theta = next(_edge_pulls(cell, np.random.default_rng(3), 1))
+    result = sim_pull(cell, start, theta, 0.15, SimPullConfig(press_force_n=3.0, hard_force_limit_n=3.5))
+    assert not result.completed
+    assert "hard limit" in result.stop_reason
+    assert not cell.in_force_mode
+
+
+def test_pull_beside_the_garment_presses_the_table():
+    cell = SimCell(catalogue_outline("towel"))
+    result = sim_pull(cell, np.array([0.55, 0.4]), 0.0, 0.05, settle=False)
+    assert result.contact_made  # the table itself stops the tip
+    assert cell.coverage() == pytest.approx(1.0, abs=0.01)
+
+
+@pytest.mark.slow
+def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots):
+    cell, snaps = hard_tshirt_snapshots
+    rng = np.random.default_rng(11)
+    for i in range(200):
+        if i % 20 == 0:
+            cell.restore(snaps[(i // 20) % len(snaps)])
+        start, theta, dist = random_pull_on_garment(cell, rng)
+        sim_pull(cell, start, theta, dist)  # raises SimulationError on divergence
+        verts = cell.vertices
+        assert np.all(np.isfinite(verts))
+        assert verts[:, 2].min() > -0.01
+        assert verts[:, 2].max() < 0.3
+        assert 0.1 < cell.coverage() < 1.05
