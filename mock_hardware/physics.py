@@ -65,6 +65,19 @@ class CellPhysics:
     contact_solref_s: float = 0.012
     contact_solimp: tuple[float, float, float] = (0.99, 0.99, 0.001)
 
+    # The cloth-table contact carries the press and the weight of piled
+    # layers. MuJoCo's contact stiffness scales with the effective mass at
+    # the contact (0.1 g at a cloth vertex): at the 12 ms floor that refsafe
+    # imposes, a vertex under a pile sits 5 mm into the table (-5.5 mm
+    # seen); at 6 ms it rests on the table.
+    table_solref_s: float = 0.006
+    # The tip presses the cloth against the table; at the 12 ms floor it
+    # pinches the fabric between itself and the table and drags it by
+    # friction (stiffer, it rides the top layer and the pulls gain less).
+    tip_solref_s: float = 0.012
+    tip_touches_table: bool = True
+    refsafe: bool = False
+
     # --- grasping during crumpling ------------------------------------------
     grasp_solref_s: float = 0.02
 

@@ -23,15 +23,20 @@ class SimPullConfig:
     contact_force_n: float = 1.0
     # Abort the slide when the press (normal) force exceeds this.
     hard_force_limit_n: float = 15.0
-    approach_clearance_m: float = 0.015  # above the garment under the start point
-    descend_speed_m_s: float = 0.1
-    slide_speed_m_s: float = 0.3
+    approach_clearance_m: float = 0.01  # above the garment under the start point
+    descend_speed_m_s: float = 0.25
+    slide_speed_m_s: float = 0.4
     lift_height_m: float = 0.04
-    settle_time_s: float = 0.5
+    # Settling after the lift: the cloth has mostly stopped within 0.3 s at
+    # this table friction; longer buys < 0.005 coverage.
+    settle_time_s: float = 0.3
+    settle_speed_m_s: float = 0.02
     # Below the table by this much without contact: nothing to press on.
     max_overtravel_m: float = 0.005
     # Low enough that the tip follows the cloth down a fold within a step or two.
     force_mode_damping_n_s_m: float = 5.0
+    # The force a wrist sensor reports is low-pass filtered; so is this one.
+    force_filter_s: float = 0.03
 
 
 def sim_pull(
@@ -48,13 +53,19 @@ def sim_pull(
     forces: list[float] = []
     tcps: list[np.ndarray] = []
 
+    # First-order low-pass of the contact force, as a wrist F/T sensor's
+    # reading is: single-step contact impulses are not press forces.
+    alpha = min(1.0, dt / config.force_filter_s) if config.force_filter_s > 0 else 1.0
+    filtered = np.zeros(3)
+
     def advance() -> np.ndarray:
+        nonlocal filtered
         cell.step()
-        force = cell.tip_contact_force()
+        filtered = filtered + alpha * (cell.tip_contact_force() - filtered)
         times.append(float(cell.data.time))
-        forces.append(float(force[2]))
+        forces.append(float(filtered[2]))
         tcps.append(cell.tcp_xyz)
-        return force
+        return filtered
 
     start = np.asarray(start_xy_m, dtype=float)
     radius = cell.physics.tip_radius_m
@@ -76,7 +87,7 @@ def sim_pull(
         _lift_and_park(cell, config)
         return _result(False, False, 0.0, times, forces, tcps, "no contact: the tip went below the table surface without touching anything")
     cell.force_mode(config.press_force_n, config.force_mode_damping_n_s_m)
-    for _ in range(int(0.08 / dt)):
+    for _ in range(int(0.05 / dt)):
         advance()
 
     # 2. Slide in x, y by position while z holds the press force.
@@ -100,7 +111,7 @@ def sim_pull(
     # 3. Lift, park out of view, settle.
     _lift_and_park(cell, config)
     if settle:
-        cell.settle(max_time_s=config.settle_time_s, min_time_s=0.05)
+        cell.settle(max_time_s=config.settle_time_s, speed_tol_m_s=config.settle_speed_m_s, min_time_s=0.05)
     return _result(True, not reason, slid, times, forces, tcps, reason)
 
 
@@ -109,7 +120,7 @@ def _lift_and_park(cell: SimCell, config: SimPullConfig) -> None:
     target = cell.tip_xyz
     target[2] += config.lift_height_m
     cell.set_tip_target(target)
-    cell.step(max(1, int(0.1 / cell.dt)))
+    cell.step(max(1, int(0.06 / cell.dt)))
     cell.park_tip()
 
 

@@ -118,6 +118,9 @@ def build_cell_xml(
     points = np.column_stack([mesh.vertices_m, np.full(len(mesh.vertices_m), z0)])
     solref = f"{p.contact_solref_s} 1"
     solimp = _fmt(p.contact_solimp)
+    table_solref = f"{p.table_solref_s} 1"
+    tip_solref = f"{p.tip_solref_s} 1"
+    tip_contype = 3 if p.tip_touches_table else 2
     tex, mat = _texture_xml(appearance)
     if mat:
         # Texture coordinates: 8 repeats per metre of fabric.
@@ -134,7 +137,9 @@ def build_cell_xml(
 <mujoco model="robot_app_cell">
   <compiler autolimits="true"/>
   <option timestep="{p.timestep_s}" integrator="{p.integrator}" solver="{p.solver}"
-          iterations="{p.solver_iterations}" tolerance="{p.solver_tolerance}"/>
+          iterations="{p.solver_iterations}" tolerance="{p.solver_tolerance}">
+    <flag refsafe="{'enable' if p.refsafe else 'disable'}"/>
+  </option>
   <size memory="256M"/>
   <visual>
     <global offwidth="{max(camera.width, 640)}" offheight="{max(camera.height, 480)}"/>
@@ -151,11 +156,11 @@ def build_cell_xml(
            diffuse="{li} {li} {li}" specular="0.1 0.1 0.1" castshadow="false"/>
     <camera name="overhead" pos="0 0 {camera.height_m}" xyaxes="1 0 0 0 1 0" fovy="{cam_fovy:.6f}"/>
     <geom name="table" type="plane" size="{TABLE_SIZE_M[0]} {TABLE_SIZE_M[1]} 0.01" material="table_mat"
-          friction="{p.table_friction} 0.005 0.0001" priority="1" solref="{solref}" solimp="{solimp}"/>
+          friction="{p.table_friction} 0.005 0.0001" priority="1" solref="{table_solref}" contype="1" conaffinity="1" solimp="{solimp}"/>
     <flexcomp name="garment" type="direct" dim="2" radius="{p.flex_radius_m}"
               mass="{p.garment_mass_kg(mesh.area_m2):.6g}" rgba="{_fmt(appearance.garment_rgb)} 1" {material}
               point="{_fmt(points)}" element="{_fmt(mesh.triangles)}" {texcoord}>
-      <contact selfcollide="auto" condim="3" friction="{p.cloth_friction} 0.005 0.0001"
+      <contact selfcollide="auto" condim="3" contype="3" conaffinity="3" friction="{p.cloth_friction} 0.005 0.0001"
                solref="{solref}" solimp="{solimp}"/>
       <elasticity young="{p.young_pa}" poisson="{p.poisson}" thickness="{p.thickness_m}"
                   damping="{p.elastic_damping}" elastic2d="{p.elastic2d}"/>
@@ -166,7 +171,7 @@ def build_cell_xml(
       <joint name="tip_y" type="slide" axis="0 1 0" range="-1.2 1.2" damping="1"/>
       <joint name="tip_z" type="slide" axis="0 0 1" range="-0.05 1.0" damping="1"/>
       <geom name="tip" type="sphere" size="{p.tip_radius_m}" mass="{p.tip_mass_kg}" rgba="0.1 0.1 0.1 1"
-            friction="{p.tip_friction} 0.005 0.0001" priority="2" solref="{solref}" solimp="{solimp}"/>
+            friction="{p.tip_friction} 0.005 0.0001" priority="2" solref="{tip_solref}" contype="{tip_contype}" conaffinity="{tip_contype}" solimp="{solimp}"/>
       <site name="tcp" pos="0 0 -{p.tip_radius_m}" size="0.002"/>
     </body>
     <body name="grasp" mocap="true" pos="0 0 -1">
