@@ -12,8 +12,7 @@ $(VENV)/.installed: pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
 
 trial: setup
-	$(BIN)/robot-app sim show --garment tshirt --difficulty hard --seed 3 --out scene.png
-	$(BIN)/robot-app sim pull --garment tshirt --difficulty hard --seed 3 --x 250 --y 400 --theta 120 --distance 0.15 --out pull.png
+	$(BIN)/robot-app run-trial --garment tshirt
 
 test: setup
 	$(BIN)/python -m pytest -q

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.errors import CalibrationError
-from drivers.types import CameraIntrinsics
+from drivers.types import CameraIntrinsics, PullAction, PullCommand
 
 
 def pixel_to_table(
@@ -42,3 +42,18 @@ def image_direction_to_table(
     length = float(np.linalg.norm(delta))
     direction = delta / length if length > 0 else np.array([1.0, 0.0, 0.0])
     return start, direction, length
+
+
+class TableMapper:
+    """Turns image-space pulls into base-frame pull commands."""
+
+    def __init__(self, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray, table_z_m: float = 0.0) -> None:
+        self.intrinsics = intrinsics
+        self.T_base_camera = np.asarray(T_base_camera, dtype=float)
+        self.table_z_m = table_z_m
+
+    def to_command(self, action: PullAction, press_force_n: float) -> PullCommand:
+        start, direction, distance = image_direction_to_table(
+            action.x_px, action.y_px, action.theta_rad, action.distance_px, self.intrinsics, self.T_base_camera, self.table_z_m
+        )
+        return PullCommand(start, direction, distance, press_force_n)

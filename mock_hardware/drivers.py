@@ -49,6 +49,12 @@ class MockCamera:
         assert self._renderer is not None
         return self._renderer.frame()
 
+    def capture_background(self) -> Frame:
+        """The empty table: the same view with the garment not drawn."""
+        self.connect()
+        assert self._renderer is not None
+        return self._renderer.frame(hide_garment=True)
+
     def ground_truth_mask(self) -> np.ndarray:
         """The simulator's own garment mask (for checking segmentation)."""
         self.connect()

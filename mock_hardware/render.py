@@ -19,6 +19,8 @@ class CellRenderer:
         cam = cell.camera
         self._renderer = mujoco.Renderer(cell.model, cam.height, cam.width)
         self._frame_number = 0
+        self._hide_garment = mujoco.MjvOption()
+        self._hide_garment.flexgroup[:] = 0
 
     def close(self) -> None:
         self._renderer.close()
@@ -29,18 +31,19 @@ class CellRenderer:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _update(self) -> None:
-        self._renderer.update_scene(self.cell.data, camera="overhead")
+    def _update(self, hide_garment: bool = False) -> None:
+        option = self._hide_garment if hide_garment else None
+        self._renderer.update_scene(self.cell.data, camera="overhead", scene_option=option)
 
-    def rgb(self) -> np.ndarray:
+    def rgb(self, hide_garment: bool = False) -> np.ndarray:
         self._renderer.disable_depth_rendering()
         self._renderer.disable_segmentation_rendering()
-        self._update()
+        self._update(hide_garment)
         return self._renderer.render().copy()
 
-    def depth_m(self) -> np.ndarray:
+    def depth_m(self, hide_garment: bool = False) -> np.ndarray:
         self._renderer.enable_depth_rendering()
-        self._update()
+        self._update(hide_garment)
         depth = self._renderer.render().astype(np.float32)
         self._renderer.disable_depth_rendering()
         return depth
@@ -53,11 +56,12 @@ class CellRenderer:
         self._renderer.disable_segmentation_rendering()
         return seg[:, :, 1] == int(mujoco.mjtObj.mjOBJ_FLEX)
 
-    def frame(self) -> Frame:
+    def frame(self, hide_garment: bool = False) -> Frame:
+        """One capture; ``hide_garment`` shows the empty table (a background)."""
         self._frame_number += 1
         return Frame(
-            rgb=self.rgb(),
-            depth_m=self.depth_m(),
+            rgb=self.rgb(hide_garment),
+            depth_m=self.depth_m(hide_garment),
             intrinsics=self.cell.camera.intrinsics(),
             timestamp_s=float(self.cell.data.time),
             frame_number=self._frame_number,

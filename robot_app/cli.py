@@ -19,7 +19,9 @@ app = typer.Typer(
 sim_app = typer.Typer(help="The simulated cell (MuJoCo): look at scenes, try pulls.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks that print figures.", no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
+data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+app.add_typer(data_app, name="data")
 
 GarmentOpt = Annotated[str, typer.Option(help="Catalogue category: tshirt, long_sleeve, pants, skirt, dress, jumpsuit, towel.")]
 GarmentFileOpt = Annotated[
@@ -118,6 +120,120 @@ def bench_sim(
     from mock_hardware.benchmark import run_benchmark
 
     run_benchmark(samples=samples, garment=garment, vertices=vertices, workers=workers, echo=typer.echo)
+
+
+@data_app.command("generate")
+def data_generate(
+    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    scenes: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
+    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 2,
+    width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
+    height: Annotated[int, typer.Option(help="Policy image height, px.")] = 96,
+    vertices: VerticesOpt = 400,
+) -> None:
+    """Generate labelled random pulls on crumpled garments (Zarr, appendable)."""
+    from tqdm import tqdm
+
+    from mock_hardware.garments import CATEGORIES
+    from policies.datagen import GenerationConfig, generate
+
+    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
+    unknown = [c for c in cats if c not in CATEGORIES]
+    if unknown:
+        raise typer.BadParameter(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)} or 'all'")
+    config = GenerationConfig(
+        categories=cats, hard_fraction=hard_fraction, pulls_per_scene=pulls_per_scene,
+        vertices=vertices, image_width=width, image_height=height,
+    )
+    bar = tqdm(total=scenes, unit="scene", dynamic_ncols=True)
+
+    def progress(n: int, samples: int, elapsed: float) -> None:
+        bar.update(n)
+        bar.set_postfix(samples=samples, per_s=f"{samples / max(elapsed, 1e-9):.2f}")
+
+    store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress)
+    bar.close()
+    typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
+
+
+@app.command("run-trial")
+def run_trial(
+    garment: GarmentOpt = "tshirt",
+    garment_file: GarmentFileOpt = None,
+    cell: Annotated[str, typer.Option(help="Which cell: 'sim' (MuJoCo, default) or 'real'.")] = "sim",
+    policy: Annotated[str, typer.Option(help="heuristic or random.")] = "heuristic",
+    difficulty: DifficultyOpt = "hard",
+    seed: SeedOpt = 0,
+    vertices: VerticesOpt = 400,
+    max_actions: Annotated[int, typer.Option(help="Stop after this many actions.")] = 10,
+    plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
+    plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).")] = 3,
+    target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
+    press_force: Annotated[float, typer.Option(help="Press force of each pull, newtons.")] = 3.0,
+    out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>).")] = None,
+    dry_run: Annotated[bool, typer.Option(help="Plan and log every action without moving.")] = False,
+    random_appearance: Annotated[bool, typer.Option(help="Simulated cell: colours and light from the seed.")] = False,
+) -> None:
+    """Run a smoothing trial: capture, segment, decide, pull, until plateau or max actions."""
+    from robot_app.trial_setup import SimTrialSetup, default_trial_folder, make_policy, sim_trial_runner
+    from trials.runner import TrialConfig
+    from trials.stopping import StopRule
+
+    if cell != "sim":
+        raise RobotAppError(
+            f"cell {cell!r} is not available yet: the RealSense and UR drivers are not built in this version; "
+            "use --cell sim"
+        )
+    stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
+    folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
+    setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance)
+    runner = sim_trial_runner(setup, make_policy(policy, seed), folder, TrialConfig(press_force, dry_run=dry_run, stop=stop), typer.echo)
+    typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
+    result = runner.run()
+    typer.echo(f"stopped: {result.stop_reason}")
+    typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")
+    typer.echo(f"record and recording in {result.folder}")
+
+
+@app.command("replay")
+def replay(
+    trial: Annotated[Path, typer.Argument(help="A trial folder (or its trial.rrd).")],
+    summary: Annotated[bool, typer.Option(help="Print the per-step table instead of opening the viewer.")] = False,
+    web: Annotated[bool, typer.Option(help="Serve the web viewer (for headless machines).")] = False,
+) -> None:
+    """Open a logged trial in the Rerun viewer, or print its summary."""
+    import shutil
+    import subprocess
+
+    from trials.record import RECORDING_NAME, read_record
+
+    folder = trial.parent if trial.suffix == ".rrd" else trial
+    if summary:
+        rec = read_record(folder)
+        typer.echo(f"trial {rec.start.get('trial_id', '?')}  policy {rec.start.get('policy')}  "
+                   f"garment {rec.start.get('garment', '?')}  cell {rec.start.get('cell', '?')}")
+        typer.echo(f"{'step':>4}  {'coverage':>8}  {'gain':>7}  {'capture':>8}  {'segment':>8}  {'policy':>8}  {'execute':>9}")
+        prev = None
+        for s in rec.steps:
+            t = s.get("timings_ms", {})
+            gain = "" if prev is None else f"{s['coverage'] - prev:+.3f}"
+            typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}  {t.get('capture', 0):8.1f}  "
+                       f"{t.get('segment', 0):8.1f}  {t.get('policy', 0):8.1f}  {t.get('execute', 0):9.1f}")
+            prev = s["coverage"]
+        typer.echo(f"stopped: {rec.stop_reason}")
+        return
+    rrd = folder / RECORDING_NAME
+    if not rrd.exists():
+        raise RobotAppError(f"{rrd} does not exist; pass a folder written by `robot-app run-trial`")
+    viewer = shutil.which("rerun")
+    if viewer is None:
+        raise RobotAppError("the Rerun viewer (`rerun`) is not on PATH; it comes with rerun-sdk: activate .venv")
+    args = [viewer, str(rrd)] + (["--web-viewer", "--serve-web"] if web else [])
+    raise typer.Exit(subprocess.call(args))
 
 
 def main() -> None:

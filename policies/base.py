@@ -1,0 +1,66 @@
+"""The one interface the trial runner uses to ask any policy for a pull."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from drivers.types import Frame, PullAction
+
+
+@dataclass(frozen=True)
+class ActionField:
+    """Dense maps at the frame's resolution: every pixel is a pull.
+
+    ``theta_rad`` follows the image convention (from +x towards +y).
+    """
+
+    score: np.ndarray  # (H, W) float32
+    theta_rad: np.ndarray  # (H, W) float32
+    distance_px: np.ndarray  # (H, W) float32
+
+
+@dataclass
+class PolicyDecision:
+    """The chosen pull and the ranked alternatives, in frame pixels."""
+
+    action: PullAction
+    candidates: list[PullAction] = field(default_factory=list)  # best first, action included
+    field: ActionField | None = None
+    decision_time_s: float = 0.0
+
+
+@runtime_checkable
+class Policy(Protocol):
+    name: str
+
+    def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
+        """Rank pulls on the garment (``mask`` True) and choose the best."""
+        ...
+
+
+def top_k_in_mask(score: np.ndarray, mask: np.ndarray, k: int, min_separation_px: float = 3.0) -> list[tuple[int, int]]:
+    """(row, col) of the k best scores inside the mask, a few pixels apart."""
+    if not mask.any():
+        return []
+    masked = np.where(mask, score, -np.inf)
+    order = np.argsort(masked, axis=None)[::-1]
+    picks: list[tuple[int, int]] = []
+    for flat in order:
+        r, c = divmod(int(flat), score.shape[1])
+        if not np.isfinite(masked[r, c]):
+            break
+        if all((r - pr) ** 2 + (c - pc) ** 2 >= min_separation_px**2 for pr, pc in picks):
+            picks.append((r, c))
+            if len(picks) == k:
+                break
+    return picks
+
+
+def actions_from_field(fld: ActionField, mask: np.ndarray, k: int) -> list[PullAction]:
+    return [
+        PullAction(float(c), float(r), float(fld.theta_rad[r, c]), float(fld.distance_px[r, c]), float(fld.score[r, c]))
+        for r, c in top_k_in_mask(fld.score, mask, k)
+    ]

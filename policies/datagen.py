@@ -1,0 +1,166 @@
+"""Training data from the simulated cell: random pulls on crumpled garments.
+
+Each scene is a seeded garment instance crumpled hard or easy; from its
+snapshot, ``pulls_per_scene`` random pulls are tried (start on a visible
+garment pixel, theta uniform, d uniform over the distance head's range),
+each labelled with the change of coverage and of IoU with the target mask.
+A scene's result depends only on its seed, so results do not depend on
+how scenes are scheduled across workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calibration.table_mapping import pixel_to_table
+from mock_hardware.cell import SimCell, SimulationError
+from mock_hardware.crumple import crumple
+from mock_hardware.garments import CATEGORIES, catalogue_outline
+from mock_hardware.pull import sim_pull
+from mock_hardware.render import CellRenderer
+from mock_hardware.scene import Appearance, SimCameraConfig
+from policies.geometry import PolicyImageSpec
+from policies.splits import check_split
+from policies.store import DIFFICULTY_CODES, DataStore, SceneRecord
+from policies.targets import iou, target_mask
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    categories: tuple[str, ...] = ("long_sleeve",)
+    # Fraction of scenes crumpled hard (the rest easy).
+    hard_fraction: float = 0.7
+    pulls_per_scene: int = 12
+    vertices: int = 400
+    image_width: int = 128
+    image_height: int = 96
+    random_appearance: bool = True
+
+
+def scene_plan(seed: int, config: GenerationConfig) -> tuple[str, str]:
+    """Category and difficulty of a scene, from its seed alone."""
+    rng = np.random.default_rng([seed, 7])
+    category = config.categories[int(rng.integers(len(config.categories)))]
+    difficulty = "hard" if rng.random() < config.hard_fraction else "easy"
+    return category, difficulty
+
+
+def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
+    """Crumple one scene and label its random pulls (None if the physics diverged)."""
+    spec = PolicyImageSpec(config.image_width, config.image_height)
+    category, difficulty = scene_plan(seed, config)
+    camera = SimCameraConfig()
+    appearance = Appearance.random(seed) if config.random_appearance else Appearance()
+    cell = SimCell(catalogue_outline(category, seed=seed), camera=camera, appearance=appearance, target_vertices=config.vertices)
+    intr = spec.intrinsics(camera.intrinsics())
+    T_base_camera = camera.T_world_camera()
+    target = target_mask(cell.outline, intr, T_base_camera)
+    rng = np.random.default_rng([seed, 11])
+    try:
+        with CellRenderer(cell) as renderer:
+            crumple(cell, difficulty, seed)
+            snap = cell.snapshot()
+            rgb = spec.resize_rgb(renderer.rgb())
+            mask = spec.resize_mask(renderer.garment_mask())
+            if not mask.any():
+                return None
+            cov0, iou0 = cell.coverage(), iou(mask, target)
+            ys, xs = np.nonzero(mask)
+            d_lo, d_hi = spec.d_range_px
+            m_per_px = spec.metres_per_px(camera.intrinsics(), camera.height_m)
+            rows: dict[str, list] = {k: [] for k in ("action", "coverage_delta", "iou_delta", "slid_m", "contact")}
+            for _ in range(config.pulls_per_scene):
+                cell.restore(snap)
+                pick = int(rng.integers(len(xs)))
+                # Sub-pixel start inside the chosen pixel.
+                x_px, y_px = xs[pick] + rng.uniform(-0.5, 0.5), ys[pick] + rng.uniform(-0.5, 0.5)
+                theta = float(rng.uniform(-np.pi, np.pi))
+                d_px = float(rng.uniform(d_lo, d_hi))
+                start = pixel_to_table(x_px, y_px, intr, T_base_camera)
+                # Image theta (y down) to table theta (y up): mirror the angle.
+                result = sim_pull(cell, start[:2], -theta, d_px * m_per_px)
+                after_mask = spec.resize_mask(renderer.garment_mask())
+                rows["action"].append((x_px, y_px, theta, d_px))
+                rows["coverage_delta"].append(cell.coverage() - cov0)
+                rows["iou_delta"].append(iou(after_mask, target) - iou0)
+                rows["slid_m"].append(result.distance_slid_m)
+                rows["contact"].append(result.contact_made)
+    except SimulationError:
+        return None
+    return SceneRecord(
+        rgb=rgb,
+        mask=mask,
+        seed=seed,
+        category=CATEGORIES.index(category),
+        difficulty=DIFFICULTY_CODES.index(difficulty),
+        coverage=cov0,
+        iou=iou0,
+        samples={k: np.asarray(v) for k, v in rows.items()},
+    )
+
+
+def _worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
+    seed, config = args
+    return seed, generate_scene(seed, config)
+
+
+def _init_worker() -> None:
+    # One thread per worker: the cell is single-threaded and extra BLAS or
+    # OpenMP threads only fight over the cores.
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+
+def store_attrs(config: GenerationConfig) -> dict:
+    import mujoco
+
+    from mock_hardware.physics import DEFAULT_PHYSICS
+
+    return {
+        "generation": {**asdict(config), "categories": list(config.categories)},
+        "physics": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PHYSICS).items()},
+        "camera": asdict(SimCameraConfig()),
+        "versions": {"mujoco": mujoco.__version__, "robot_app": "0.1.0"},
+        "categories": list(CATEGORIES),
+        "difficulties": list(DIFFICULTY_CODES),
+    }
+
+
+def generate(
+    out: Path,
+    seeds: Iterable[int],
+    config: GenerationConfig,
+    workers: int = 1,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> DataStore:
+    """Generate scenes for ``seeds`` into ``out``, skipping those already there."""
+    seeds = list(seeds)
+    check_split(seeds, "train")
+    store = DataStore.create_or_open(out, config.image_height, config.image_width, store_attrs(config))
+    done = store.scene_seeds()
+    todo = [s for s in seeds if s not in done]
+    t0 = time.perf_counter()
+    samples = 0
+
+    def results() -> Iterator[tuple[int, SceneRecord | None]]:
+        if workers <= 1:
+            for seed in todo:
+                yield _worker((seed, config))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker) as pool:
+                yield from pool.imap_unordered(_worker, [(s, config) for s in todo])
+
+    for _, record in results():
+        if record is not None:
+            store.append_scene(record)
+            samples += len(record.samples["action"])
+        if progress is not None:
+            progress(1, samples, time.perf_counter() - t0)
+    return store

@@ -1,0 +1,60 @@
+"""Wire a trial from command-line choices: cell, policy, segmenter, mapper."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from calibration.table_mapping import TableMapper
+from drivers.errors import ConfigError
+from policies.base import Policy
+from trials.runner import TrialConfig, TrialRunner
+from trials.segmentation import Background, segment
+
+POLICIES = ("heuristic", "random")
+
+
+def make_policy(name: str, seed: int = 0) -> Policy:
+    from policies.heuristic import HeuristicPolicy, RandomPolicy
+
+    if name == "heuristic":
+        return HeuristicPolicy()
+    if name == "random":
+        return RandomPolicy(seed)
+    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
+
+
+@dataclass
+class SimTrialSetup:
+    garment: str = "tshirt"
+    garment_file: Path | None = None
+    difficulty: str = "hard"
+    seed: int = 0
+    vertices: int = 400
+    random_appearance: bool = False
+
+
+def default_trial_folder(root: Path, label: str, seed: int) -> Path:
+    return Path(root) / f"{time.strftime('%Y%m%d-%H%M%S')}_{label}_seed{seed}"
+
+
+def sim_trial_runner(setup: SimTrialSetup, policy: Policy, folder: Path, config: TrialConfig, echo=print) -> TrialRunner:
+    from mock_hardware.drivers import MockArm, MockCamera
+    from robot_app.sim_setup import make_sim_cell
+
+    cell = make_sim_cell(setup.garment, setup.garment_file, setup.difficulty, setup.seed, setup.vertices, setup.random_appearance)
+    camera = MockCamera(cell)
+    arm = MockArm(cell)
+    camera.connect()
+    arm.connect()
+    background = Background.from_frame(camera.capture_background())
+    mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    metadata = {
+        "cell": "sim", "garment": cell.outline.name, "category": cell.outline.category,
+        "difficulty": setup.difficulty, "seed": setup.seed, "vertices": len(cell.vertices),
+    }
+    return TrialRunner(
+        camera, arm, policy, lambda frame: segment(frame, background), mapper, cell.flat_area_m2, folder,
+        config, metadata, truth_coverage=cell.coverage, echo=echo,
+    )

@@ -1,0 +1,139 @@
+import collections
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from drivers.errors import ConfigError
+from policies.heuristic import HeuristicPolicy
+from robot_app.trial_setup import SimTrialSetup, sim_trial_runner
+from trials.record import read_record
+from trials.runner import TrialConfig
+from trials.segmentation import Background, SegmentationError, segment
+from trials.stopping import StopRule
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rrd_rows(path: Path) -> dict[str, int]:
+    counts: collections.Counter = collections.Counter()
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.is_static:
+            continue
+        counts[str(chunk.entity_path)] += chunk.num_rows
+    return dict(counts)
+
+
+def test_stop_rule():
+    rule = StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3, target_coverage=0.95)
+    assert rule.reason([0.5], 0) is None
+    assert "target" in rule.reason([0.5, 0.96], 1)
+    assert "10 actions" in rule.reason([0.5 + 0.02 * i for i in range(11)], 10)
+    # Plateau: the last 3 actions gained at most epsilon over the best before them.
+    assert rule.reason([0.5, 0.6, 0.605, 0.61, 0.608], 4).startswith("plateau")
+    assert rule.reason([0.5, 0.6, 0.605, 0.61, 0.62], 4) is None
+    assert StopRule(plateau_actions=0).reason([0.5] * 5, 4) is None
+
+
+def test_short_trial_logs_every_step_and_image_coverage_tracks_the_simulator(tmp_path):
+    setup = SimTrialSetup(garment="tshirt", difficulty="hard", seed=3)
+    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_coverage=None))
+    result = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", config).run()
+    assert result.actions == 2 and result.stop_reason == "2 actions made"
+    record = read_record(tmp_path / "t")
+    assert not record.interrupted
+    assert [s["step"] for s in record.steps] == [0, 1, 2]
+    for step in record.steps:
+        assert abs(step["coverage"] - step["coverage_truth"]) < 0.02
+    for step in record.steps[1:]:
+        assert step["pull"]["contact_made"]
+        assert {"capture", "segment", "policy", "execute"} <= set(step["timings_ms"])
+    rows = rrd_rows(tmp_path / "t" / "trial.rrd")
+    for entity in ("/camera/rgb", "/camera/depth", "/camera/mask", "/metrics/coverage"):
+        assert rows[entity] == 3
+    for entity in ("/policy/score", "/policy/angle", "/policy/distance", "/camera/rgb/field", "/camera/rgb/top5", "/camera/rgb/chosen", "/arm/tcp_path"):
+        assert rows[entity] == 2
+    assert rows["/arm/force_n"] > 20
+
+
+class _InterruptAfter:
+    """A policy that behaves like the heuristic, then the user presses Ctrl-C."""
+
+    name = "interrupting"
+
+    def __init__(self, calls: int) -> None:
+        self.calls, self.inner = calls, HeuristicPolicy()
+
+    def act(self, frame, mask, k=5):
+        self.calls -= 1
+        if self.calls < 0:
+            raise KeyboardInterrupt
+        return self.inner.act(frame, mask, k)
+
+
+def test_interrupted_trial_keeps_the_finished_steps(tmp_path):
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
+    runner = sim_trial_runner(setup, _InterruptAfter(1), tmp_path / "t", TrialConfig(stop=StopRule(plateau_actions=0)))
+    with pytest.raises(KeyboardInterrupt):
+        runner.run()
+    record = read_record(tmp_path / "t")
+    assert record.interrupted and record.stop_reason == "interrupted"
+    assert [s["step"] for s in record.steps] == [0, 1]
+    assert rrd_rows(tmp_path / "t" / "trial.rrd")["/camera/rgb"] == 2
+
+
+def test_dry_run_plans_without_moving(tmp_path):
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
+    runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(dry_run=True, stop=StopRule(max_actions=2, plateau_actions=0)))
+    before = runner.arm.cell.vertices.copy()
+    result = runner.run()
+    assert result.actions == 2
+    assert np.allclose(before, runner.arm.cell.vertices)
+    steps = read_record(tmp_path / "t").steps
+    assert "command" in steps[1] and "pull" not in steps[1]
+
+
+def test_actions_outside_the_workspace_are_refused_and_logged(tmp_path):
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
+    runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=3, plateau_actions=0)))
+    runner.arm.workspace_m = 0.01  # nothing on the table is reachable
+    result = runner.run()
+    assert result.actions == 0
+    assert result.stop_reason.startswith("no executable action")
+    assert read_record(tmp_path / "t").end["stop_reason"].startswith("no executable action")
+    assert rrd_rows(tmp_path / "t" / "trial.rrd")["/log"] >= 5
+
+
+def test_segmentation_errors_and_border_flag():
+    from mock_hardware.cell import SimCell
+    from mock_hardware.drivers import MockCamera
+    from mock_hardware.garments import catalogue_outline
+
+    cell = SimCell(catalogue_outline("towel"))
+    with MockCamera(cell) as camera:
+        background = Background.from_frame(camera.capture_background())
+        with pytest.raises(SegmentationError, match="no garment in view"):
+            segment(camera.capture_background(), background)
+        assert not segment(camera.capture(), background).touches_border
+        cell.place_garment(np.array([0.6, 0.0]), 0.0)  # half off the right edge
+        assert segment(camera.capture(), background).touches_border
+        with pytest.raises(ConfigError, match="resolution"):
+            segment(camera.capture(), Background(background.rgb[:10], background.depth_m[:10]))
+
+
+def test_run_trial_and_replay_summary_from_the_command_line(tmp_path):
+    out = tmp_path / "trial"
+    cmd = [sys.executable, "-m", "robot_app.cli"]
+    run = subprocess.run(cmd + ["run-trial", "--garment", "skirt", "--seed", "1", "--max-actions", "1", "--out", str(out)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "stopped: 1 actions made" in run.stdout
+    summary = subprocess.run(cmd + ["replay", str(out), "--summary"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert summary.returncode == 0, summary.stderr
+    lines = [line for line in summary.stdout.splitlines() if line.strip()[:1].isdigit()]
+    assert len(lines) == 2
+    missing = subprocess.run(cmd + ["replay", str(tmp_path / "nope"), "--summary"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "no trial record" in missing.stderr

@@ -1,0 +1,189 @@
+"""The trial runner: capture, segment, measure, decide, map, check, pull, repeat.
+
+It talks only to the ``drivers`` contracts, a ``Policy`` and a
+``TableMapper``; it cannot tell the simulated cell from the real one.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from calibration.table_mapping import TableMapper
+from drivers.errors import CalibrationError, PolicyError, SafetyError
+from drivers.protocols import Arm, Camera
+from drivers.types import Frame, PullAction, PullCommand
+from policies.base import Policy, PolicyDecision
+from trials.coverage import mask_coverage
+from trials.record import RECORDING_NAME, TrialRecordWriter
+from trials.rerun_log import TrialLogger
+from trials.segmentation import Segmentation, SegmentationError
+from trials.stopping import StopRule
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    press_force_n: float = 3.0
+    candidates: int = 5
+    dry_run: bool = False
+    stop: StopRule = StopRule()
+
+
+@dataclass
+class TrialResult:
+    folder: Path
+    coverages: list[float]
+    stop_reason: str
+    actions: int
+    timings_ms: list[dict[str, float]] = field(default_factory=list)
+
+
+Segmenter = Callable[[Frame], Segmentation]
+
+
+class TrialRunner:
+    def __init__(
+        self,
+        camera: Camera,
+        arm: Arm,
+        policy: Policy,
+        segmenter: Segmenter,
+        mapper: TableMapper,
+        flat_area_m2: float,
+        folder: Path,
+        config: TrialConfig = TrialConfig(),
+        metadata: dict | None = None,
+        truth_coverage: Callable[[], float] | None = None,
+        echo: Callable[[str], None] = lambda _: None,
+    ) -> None:
+        self.camera, self.arm, self.policy = camera, arm, policy
+        self.segmenter, self.mapper = segmenter, mapper
+        self.flat_area_m2 = flat_area_m2
+        self.folder = Path(folder)
+        self.config = config
+        self.metadata = metadata or {}
+        self.truth_coverage = truth_coverage
+        self.echo = echo
+
+    # --- one observation ---------------------------------------------------------
+    def _observe(self) -> tuple[Frame, Segmentation, float, dict[str, float]]:
+        t0 = time.perf_counter()
+        frame = self.camera.capture()
+        t1 = time.perf_counter()
+        seg = self.segmenter(frame)
+        t2 = time.perf_counter()
+        cov = mask_coverage(seg.mask, self.flat_area_m2, frame.depth_m, frame.intrinsics)
+        return frame, seg, cov, {"capture": (t1 - t0) * 1e3, "segment": (t2 - t1) * 1e3}
+
+    # --- choosing an executable action ---------------------------------------------
+    def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> Iterator[tuple[PullAction, PullCommand]]:
+        """Candidates, best first, that start on the garment and map onto the table."""
+        h, w = mask.shape
+        for action in decision.candidates or [decision.action]:
+            col, row = int(round(action.x_px)), int(round(action.y_px))
+            if not (0 <= row < h and 0 <= col < w) or not mask[row, col]:
+                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): starts off the garment")
+                continue
+            try:
+                yield action, self.mapper.to_command(action, self.config.press_force_n)
+            except CalibrationError as exc:
+                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): {exc}")
+
+    def _execute(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> tuple | None:
+        """Pull with the first candidate the arm accepts; refusals are logged."""
+        for action, command in self._executable(decision, mask, step, log):
+            if self.config.dry_run:
+                return action, command, None
+            try:
+                result = self.arm.pull(command)
+            except SafetyError as exc:
+                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): {exc}")
+                continue
+            log.pull(step, result)
+            return action, command, result
+        return None
+
+    # --- the trial -------------------------------------------------------------------
+    def run(self) -> TrialResult:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        trial_id = uuid.uuid4().hex[:12]
+        record = TrialRecordWriter(self.folder)
+        log = TrialLogger(self.folder / RECORDING_NAME, trial_id)
+        record.write(
+            "start", trial_id=trial_id, policy=self.policy.name, camera=self.camera.serial, arm=self.arm.identity,
+            dry_run=self.config.dry_run, flat_area_m2=self.flat_area_m2, time=time.time(), **self.metadata,
+        )
+        coverages: list[float] = []
+        timings: list[dict[str, float]] = []
+        actions = 0
+        stop_reason = "interrupted"
+        try:
+            frame, seg, cov, t = self._observe()
+            self._log_observation(record, log, 0, frame, seg, cov, t, None, None)
+            coverages.append(cov)
+            timings.append(t)
+            self.echo(f"step  0  coverage {cov:.3f}")
+            while (reason := self.config.stop.reason(coverages, actions)) is None:
+                step = actions + 1
+                t0 = time.perf_counter()
+                decision = self.policy.act(frame, seg.mask, k=self.config.candidates)
+                policy_ms = (time.perf_counter() - t0) * 1e3
+                log.decision(step, decision.field, seg.mask, decision.candidates, None)
+                t1 = time.perf_counter()
+                executed = self._execute(decision, seg.mask, step, log)
+                if executed is None:
+                    reason = "no executable action: every candidate was refused"
+                    break
+                execute_ms = (time.perf_counter() - t1) * 1e3
+                actions += 1
+                frame, seg, cov, t = self._observe()
+                t.update(policy=policy_ms, execute=execute_ms)
+                coverages.append(cov)
+                timings.append(t)
+                log.decision(step, None, seg.mask, [], executed[0])
+                self._log_observation(record, log, step, frame, seg, cov, t, executed[0], executed)
+                self.echo(
+                    f"step {step:2d}  coverage {cov:.3f} ({cov - coverages[-2]:+.3f})  "
+                    f"policy {policy_ms:6.1f} ms  execute {execute_ms:7.1f} ms"
+                )
+            stop_reason = reason
+        except PolicyError as exc:
+            stop_reason = f"policy error: {exc}"
+            raise
+        except SegmentationError as exc:
+            stop_reason = f"segmentation error: {exc}"
+            raise
+        finally:
+            try:
+                self.arm.move_clear()
+            finally:
+                record.write("end", stop_reason=stop_reason, actions=actions, coverages=coverages, time=time.time())
+                record.close()
+                log.note(actions, f"stopped: {stop_reason}")
+                log.close()
+        return TrialResult(self.folder, coverages, stop_reason, actions, timings)
+
+    def _log_observation(self, record, log, step, frame, seg, cov, timings, action, executed) -> None:
+        log.observation(step, frame, seg.mask, cov, timings)
+        entry: dict = {"step": step, "coverage": cov, "timings_ms": timings, "touches_border": seg.touches_border}
+        if self.truth_coverage is not None:
+            entry["coverage_truth"] = self.truth_coverage()
+        if seg.touches_border:
+            log.note(step, "the garment touches the image border: coverage may be under-estimated")
+        if executed is not None:
+            action, command, result = executed
+            entry["action"] = {"x_px": action.x_px, "y_px": action.y_px, "theta_rad": action.theta_rad,
+                               "distance_px": action.distance_px, "score": action.score}
+            entry["command"] = {"start_base": command.start_base, "direction_base": command.direction_base,
+                                "distance_m": command.distance_m, "press_force_n": command.press_force_n}
+            if result is not None:
+                entry["pull"] = {"contact_made": result.contact_made, "completed": result.completed,
+                                 "distance_slid_m": result.distance_slid_m, "max_force_n": result.max_force_n,
+                                 "stop_reason": result.stop_reason}
+        record.write("step", **entry)
+        log.flush()
