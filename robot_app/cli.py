@@ -160,6 +160,30 @@ def data_generate(
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
 
+@app.command("train")
+def train_cmd(
+    data: Annotated[Path, typer.Option(help="Zarr store written by `robot-app data generate`.")],
+    out: Annotated[Path, typer.Option(help="Folder for checkpoints and loss curves.")] = Path("runs/train"),
+    config: Annotated[Optional[Path], typer.Option(help="TOML config (default configs/train_default.toml).")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Override [train] epochs.")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(help="Override [train] batch_size.")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Override [train] lr.")] = None,
+    threads: Annotated[Optional[int], typer.Option(help="Override [train] threads (CPU).")] = None,
+    label: Annotated[Optional[str], typer.Option(help="coverage_delta (smoothing) or iou_delta (alignment).")] = None,
+    lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
+    backbone_weights: Annotated[Optional[Path], typer.Option(help="A torchvision resnet18 state dict to start from.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
+) -> None:
+    """Train the action-field network (CPU, or CUDA when present)."""
+    from policies.train import train
+    from policies.train_config import load_train_config
+
+    cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
+                                     "label": label, "lambda_s": lambda_s})
+    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo)
+    typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
+
+
 @app.command("run-trial")
 def run_trial(
     garment: GarmentOpt = "tshirt",

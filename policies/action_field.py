@@ -1,0 +1,76 @@
+"""ActionFieldPolicy: one forward pass gives every garment pixel a pull."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from drivers.errors import PolicyError
+from drivers.types import Frame, PullAction
+from policies.base import ActionField, PolicyDecision, top_k_in_mask
+from policies.checkpoint import load_checkpoint
+from policies.geometry import PolicyImageSpec
+from policies.network import ActionFieldNet
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_field.pt"
+
+
+class ActionFieldPolicy:
+    name = "action_field"
+
+    def __init__(self, net: ActionFieldNet, threads: int | None = None) -> None:
+        self.net = net.eval()
+        self.spec = PolicyImageSpec(net.config.width, net.config.height)
+        if threads is not None:
+            torch.set_num_threads(threads)
+
+    @classmethod
+    def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None) -> "ActionFieldPolicy":
+        net, _ = load_checkpoint(path)
+        return cls(net, threads)
+
+    @torch.no_grad()
+    def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """The raw maps at the policy's resolution."""
+        small = self.spec.resize_rgb(rgb)
+        x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None]
+        out = self.net(x)
+        return {k: v[0].numpy() for k, v in out.items()}
+
+    def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
+        t0 = time.perf_counter()
+        if not mask.any():
+            raise PolicyError("the garment mask is empty: no garment in view, nothing to pull")
+        maps = self.maps(frame.rgb)
+        small_mask = self.spec.resize_mask(mask) & mask_inside(mask, self.spec)
+        if not small_mask.any():
+            small_mask = self.spec.resize_mask(mask)
+        theta = np.arctan2(maps["sin"], maps["cos"])
+        H, W = mask.shape
+        sx, sy = W / self.spec.width, H / self.spec.height
+        candidates = [
+            PullAction(
+                (c + 0.5) * sx - 0.5, (r + 0.5) * sy - 0.5, float(theta[r, c]),
+                # theta is measured in the image; with sx == sy the length scales uniformly.
+                float(maps["distance_px"][r, c] * np.hypot(sx * np.cos(theta[r, c]), sy * np.sin(theta[r, c]))),
+                float(maps["score"][r, c]),
+            )
+            for r, c in top_k_in_mask(maps["score"], small_mask, k)
+        ]
+        decision_time = time.perf_counter() - t0
+        fld = ActionField(
+            cv2.resize(maps["score"], (W, H), interpolation=cv2.INTER_LINEAR),
+            cv2.resize(theta.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST),
+            cv2.resize(maps["distance_px"] * sx, (W, H), interpolation=cv2.INTER_LINEAR),
+        )
+        return PolicyDecision(candidates[0], candidates, fld, decision_time)
+
+
+def mask_inside(mask: np.ndarray, spec: PolicyImageSpec) -> np.ndarray:
+    """Policy pixels whose whole footprint in the frame is garment (a safe start)."""
+    eroded = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8))
+    return spec.resize_mask(eroded.astype(bool))

@@ -1,0 +1,116 @@
+"""The paper's losses (SPEC section 3), written with tensor ops.
+
+Every term is the paper's "Mean(SmoothL1(pred * M, gt * M))": a mean over
+all pixels of the image, most of which are masked to zero on both sides.
+The distance loss is taken in units of the distance head's base d_b so
+that it is on the scale of the angle terms; lambda_p is not given in the
+paper (it was grid-searched) and defaults to 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    lambda_b: float = 0.001
+    lambda_p: float = 1.0
+    lambda_a: float = 0.1
+    lambda_d: float = 0.1
+    lambda_s: float = 0.0  # 0 for smoothing, 25 for alignment
+    radius_px: int = 3
+
+
+def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:
+    """M_EAction = (M_Action * K) > 0 inside the garment mask.
+
+    ``action_xy`` (B, 2) holds the action's pixel (x column, y row); K is
+    the disk i^2 + j^2 <= r^2.
+    """
+    B, H, W = garment.shape
+    ys = torch.arange(H, device=garment.device).view(1, H, 1)
+    xs = torch.arange(W, device=garment.device).view(1, 1, W)
+    px = torch.round(action_xy[:, 0]).view(B, 1, 1)
+    py = torch.round(action_xy[:, 1]).view(B, 1, 1)
+    disk = (xs - px) ** 2 + (ys - py) ** 2 <= radius**2
+    return (disk & garment.bool()).float()
+
+
+def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor | float, mask: torch.Tensor) -> torch.Tensor:
+    if not torch.is_tensor(target):
+        target = torch.full_like(pred, float(target))
+    return F.smooth_l1_loss(pred * mask, target * mask, reduction="mean")
+
+
+def forward_warp(mask: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+    """Splat every pixel's value bilinearly onto the 4 neighbours of its target.
+
+    The paper's Algorithm 1: pixel (x, y) moves to (x + dx, y + dy); its
+    value is shared among floor/ceil neighbours with bilinear weights.
+    Values landing outside the image are lost. Differentiable in dx, dy
+    through the weights.
+    """
+    B, H, W = mask.shape
+    ys, xs = torch.meshgrid(
+        torch.arange(H, device=mask.device, dtype=dx.dtype), torch.arange(W, device=mask.device, dtype=dx.dtype), indexing="ij"
+    )
+    xt, yt = xs + dx, ys + dy
+    x0, y0 = torch.floor(xt), torch.floor(yt)
+    wx1, wy1 = xt - x0, yt - y0
+    wx0, wy0 = 1 - wx1, 1 - wy1
+    out = torch.zeros(B, H * W, dtype=mask.dtype, device=mask.device)
+    for ox, oy, weight in ((0, 0, wx0 * wy0), (1, 0, wx1 * wy0), (0, 1, wx0 * wy1), (1, 1, wx1 * wy1)):
+        xi, yi = x0 + ox, y0 + oy
+        inside = (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
+        index = (yi.clamp(0, H - 1) * W + xi.clamp(0, W - 1)).long().view(B, -1)
+        value = (mask * weight * inside).view(B, -1)
+        out = out.scatter_add(1, index, value)
+    return out.view(B, H, W)
+
+
+def action_field_loss(
+    out: dict[str, torch.Tensor],
+    garment: torch.Tensor,
+    action: torch.Tensor,
+    score_label: torch.Tensor,
+    d_base_px: float,
+    weights: LossWeights = LossWeights(),
+    target_mask: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """All terms and the total.
+
+    ``action`` (B, 4): x_px, y_px, theta_rad, distance_px of the labelled
+    pull; ``score_label`` (B,): its gt_s.
+    """
+    garment_f = garment.float()
+    m_e = enlarged_action_mask(action[:, :2], garment, weights.radius_px)
+    m_b = 1.0 - garment_f
+    gt_s = score_label.view(-1, 1, 1).expand_as(m_e)
+    theta = action[:, 2].view(-1, 1, 1).expand_as(m_e)
+    gt_d = (action[:, 3] / d_base_px).view(-1, 1, 1).expand_as(m_e)
+
+    l_a = _masked_smooth_l1(out["score"], gt_s, m_e)
+    l_b = _masked_smooth_l1(out["score"], -1.0, m_b)
+    l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_e)
+    l_cos = _masked_smooth_l1(out["cos"], torch.cos(theta), m_e)
+    l_p = (((out["sin"] ** 2 + out["cos"] ** 2) - 1.0) ** 2 * m_e).mean()
+    l_d = _masked_smooth_l1(out["distance_px"] / d_base_px, gt_d, m_e)
+    l_score = l_a + weights.lambda_b * l_b
+    l_angle = l_sin + l_cos + weights.lambda_p * l_p
+    total = l_score + weights.lambda_a * l_angle + weights.lambda_d * l_d
+    terms = {"L_a": l_a, "L_b": l_b, "L_score": l_score, "L_sin": l_sin, "L_cos": l_cos, "L_p": l_p,
+             "L_angle": l_angle, "L_distance": l_d}
+    if weights.lambda_s > 0:
+        if target_mask is None:
+            raise ValueError("lambda_s > 0 needs the target masks")
+        d = out["distance_px"]
+        warped = forward_warp(garment_f, d * out["cos"], d * out["sin"])
+        l_s = F.mse_loss(warped, target_mask.float())
+        terms["L_shape"] = l_s
+        total = total + weights.lambda_s * l_s
+    terms["total"] = total
+    return terms

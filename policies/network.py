@@ -1,0 +1,225 @@
+"""The action-field network: ResNet-18 encoder, progressive decoder, three heads.
+
+The encoder's attribute names are torchvision's ``resnet18`` names (conv1,
+bn1, layer1..layer4, each block conv1/bn1/conv2/bn2/downsample), so a state
+dict saved from torchvision loads with ``load_backbone_weights``; nothing
+is ever downloaded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from drivers.errors import PolicyError
+from policies.geometry import D_OFFSET, D_SCALE, PAPER_D_B_PX, REFERENCE_WIDTH_PX
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    width: int = 128
+    height: int = 96
+    decoder_channels: tuple[int, int, int, int, int] = (256, 128, 64, 64, 32)
+    score_channels: tuple[int, int, int] = (32, 32, 16)
+    angle_hidden: int = 32
+    distance_hidden: int = 32
+    se_reduction: int = 4
+    d_b_px: float | None = None  # None: the paper's 10 px scaled to the width
+    d_scale: float = D_SCALE
+    d_offset: float = D_OFFSET
+
+    @property
+    def d_base_px(self) -> float:
+        return self.d_b_px if self.d_b_px is not None else PAPER_D_B_PX * self.width / REFERENCE_WIDTH_PX
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NetworkConfig":
+        d = dict(d)
+        for key in ("decoder_channels", "score_channels"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+
+class BasicBlock(nn.Module):
+    expansion = 1
+
+    def __init__(self, inplanes: int, planes: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(inplanes, planes, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(planes, planes, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes)
+        self.downsample: nn.Module | None = None
+        if stride != 1 or inplanes != planes:
+            self.downsample = nn.Sequential(nn.Conv2d(inplanes, planes, 1, stride, bias=False), nn.BatchNorm2d(planes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class ResNet18Encoder(nn.Module):
+    """torchvision's resnet18 without avgpool/fc; returns the stage features."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        self.layer1 = nn.Sequential(BasicBlock(64, 64), BasicBlock(64, 64))
+        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2), BasicBlock(128, 128))
+        self.layer3 = nn.Sequential(BasicBlock(128, 256, 2), BasicBlock(256, 256))
+        self.layer4 = nn.Sequential(BasicBlock(256, 512, 2), BasicBlock(512, 512))
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        c1 = self.relu(self.bn1(self.conv1(x)))  # 1/2, 64
+        l1 = self.layer1(self.maxpool(c1))  # 1/4, 64
+        l2 = self.layer2(l1)  # 1/8, 128
+        l3 = self.layer3(l2)  # 1/16, 256
+        l4 = self.layer4(l3)  # 1/32, 512
+        return [c1, l1, l2, l3, l4]
+
+
+def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class ProgressiveDecoder(nn.Module):
+    """Upsample the deepest features and concatenate each shallower stage in turn,
+    finishing with the input image itself at full resolution."""
+
+    def __init__(self, channels: tuple[int, int, int, int, int]) -> None:
+        super().__init__()
+        skips = (256, 128, 64, 64, 3)  # l3, l2, l1, c1, image
+        blocks = []
+        cin = 512
+        for skip, cout in zip(skips, channels):
+            blocks.append(_conv_bn_relu(cin + skip, cout))
+            cin = cout
+        self.blocks = nn.ModuleList(blocks)
+        self.out_channels = channels[-1]
+
+    def forward(self, feats: list[torch.Tensor], image: torch.Tensor) -> torch.Tensor:
+        c1, l1, l2, l3, l4 = feats
+        x = l4
+        for block, skip in zip(self.blocks, (l3, l2, l1, c1, image)):
+            x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            x = block(torch.cat([x, skip], dim=1))
+        return x
+
+
+class SEBlock(nn.Module):
+    """Squeeze-and-excitation: reweight channels by their global context."""
+
+    def __init__(self, channels: int, reduction: int = 4) -> None:
+        super().__init__()
+        hidden = max(1, channels // reduction)
+        self.fc1 = nn.Conv2d(channels, hidden, 1)
+        self.fc2 = nn.Conv2d(hidden, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w = F.adaptive_avg_pool2d(x, 1)
+        w = torch.sigmoid(self.fc2(F.relu(self.fc1(w))))
+        return x * w
+
+
+class ScoreHead(nn.Module):
+    """3 stages of Conv3x3 -> ReLU -> SEBlock, then a linear 1x1 to the score.
+
+    The score is unbounded: labels are coverage changes (small, either sign)
+    and the background target is -1.
+    """
+
+    def __init__(self, cin: int, channels: tuple[int, int, int], reduction: int) -> None:
+        super().__init__()
+        stages = []
+        for cout in channels:
+            stages += [nn.Conv2d(cin, cout, 3, padding=1), nn.ReLU(inplace=True), SEBlock(cout, reduction)]
+            cin = cout
+        self.stages = nn.Sequential(*stages)
+        self.out = nn.Conv2d(cin, 1, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.stages(x))[:, 0]
+
+
+class AngleHead(nn.Module):
+    """2 hidden Conv1x1 -> ReLU, then Conv1x1 -> tanh heads for sin and cos."""
+
+    def __init__(self, cin: int, hidden: int) -> None:
+        super().__init__()
+        self.hidden = nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, hidden, 1), nn.ReLU(inplace=True))
+        self.sin = nn.Conv2d(hidden, 1, 1)
+        self.cos = nn.Conv2d(hidden, 1, 1)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.hidden(x)
+        return torch.tanh(self.sin(h))[:, 0], torch.tanh(self.cos(h))[:, 0]
+
+
+class DistanceHead(nn.Module):
+    """d = (d_scale * sigmoid(x) + d_offset) * d_b, in pixels of the input image."""
+
+    def __init__(self, cin: int, hidden: int, d_base_px: float, d_scale: float, d_offset: float) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, 1, 1))
+        self.d_base_px, self.d_scale, self.d_offset = d_base_px, d_scale, d_offset
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s = self.d_scale * torch.sigmoid(self.net(x)[:, 0]) + self.d_offset
+        return s * self.d_base_px
+
+
+class ActionFieldNet(nn.Module):
+    def __init__(self, config: NetworkConfig = NetworkConfig()) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = ResNet18Encoder()
+        self.decoder = ProgressiveDecoder(config.decoder_channels)
+        c = self.decoder.out_channels
+        self.score_head = ScoreHead(c, config.score_channels, config.se_reduction)
+        self.angle_head = AngleHead(c, config.angle_hidden)
+        self.distance_head = DistanceHead(c, config.distance_hidden, config.d_base_px, config.d_scale, config.d_offset)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, rgb_uint8: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``rgb_uint8``: (B, 3, H, W) values 0..255 (uint8 or float)."""
+        x = (rgb_uint8.float() / 255.0 - self.mean) / self.std
+        feats = self.encoder(x)
+        h = self.decoder(feats, x)
+        sin, cos = self.angle_head(h)
+        return {"score": self.score_head(h), "sin": sin, "cos": cos, "distance_px": self.distance_head(h)}
+
+
+def load_backbone_weights(net: ActionFieldNet, path: Path) -> list[str]:
+    """Load a torchvision resnet18 state dict (file) into the encoder; returns the keys used."""
+    try:
+        state = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise PolicyError(f"backbone weights {path} do not exist") from None
+    except Exception as exc:
+        raise PolicyError(f"backbone weights {path} could not be read: {exc}") from None
+    if isinstance(state, dict) and "state_dict" in state:
+        state = state["state_dict"]
+    own = net.encoder.state_dict()
+    usable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not usable:
+        raise PolicyError(f"{path} holds no resnet18 encoder weights (expected torchvision's key names, e.g. layer1.0.conv1.weight)")
+    net.encoder.load_state_dict(usable, strict=False)
+    return sorted(usable)

@@ -1,0 +1,223 @@
+"""Training the action-field network on the simulated data.
+
+Data: a Zarr store from ``robot-app data generate``, pruned as the paper
+does (negative labels dropped, low-value ones down-sampled). Validation
+holds out whole scenes. Augmentation: horizontal/vertical flips that also
+mirror theta, and colour jitter (labels unchanged).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.checkpoint import load_checkpoint, save_checkpoint
+from policies.losses import LossWeights, action_field_loss
+from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
+from policies.store import DataStore
+
+
+@dataclass(frozen=True)
+class PruneConfig:
+    drop_negative: bool = True
+    low_threshold: float = 0.005  # coverage change below this is "low value"
+    keep_low_fraction: float = 0.3
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.1
+    label: str = "coverage_delta"  # or "iou_delta" for alignment
+    # Coverage changes are a few hundredths; scaled so that SmoothL1 works
+    # in its quadratic range and the scores sit on the scale of gt_b = -1.
+    score_scale: float = 10.0
+    threads: int = 2
+    seed: int = 0
+    loss: LossWeights = field(default_factory=LossWeights)
+    prune: PruneConfig = field(default_factory=PruneConfig)
+
+
+def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
+    """Indices kept: negatives dropped, low-value samples down-sampled."""
+    rng = np.random.default_rng(config.seed)
+    keep = np.ones(len(labels), bool)
+    if config.drop_negative:
+        keep &= labels >= 0
+    low = keep & (labels < config.low_threshold)
+    keep[low] = rng.random(int(low.sum())) < config.keep_low_fraction
+    return np.flatnonzero(keep)
+
+
+class TrainingData:
+    """Everything in memory: the store's images are small (128x96)."""
+
+    def __init__(self, store: DataStore, config: TrainConfig) -> None:
+        scenes = store.read_scenes()
+        samples = store.read_samples()
+        self.rgb = scenes["rgb"]
+        self.mask = scenes["mask"]
+        self.scene_seed = scenes["seed"]
+        labels = samples[config.label].astype(np.float32)
+        kept = prune_indices(labels, config.prune)
+        self.raw_labels = labels
+        self.scene = samples["scene"][kept]
+        self.action = samples["action"][kept].astype(np.float32)
+        self.label = labels[kept]
+        rng = np.random.default_rng(config.seed)
+        scene_ids = np.unique(self.scene)
+        n_val = max(1, int(round(config.val_fraction * len(scene_ids)))) if len(scene_ids) > 1 else 0
+        val_scenes = set(rng.choice(scene_ids, n_val, replace=False).tolist()) if n_val else set()
+        is_val = np.array([s in val_scenes for s in self.scene], bool)
+        self.train_idx = np.flatnonzero(~is_val)
+        self.val_idx = np.flatnonzero(is_val)
+
+    def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float) -> dict[str, torch.Tensor]:
+        rgb = self.rgb[self.scene[idx]].copy()
+        mask = self.mask[self.scene[idx]].copy()
+        action = self.action[idx].copy()
+        H, W = mask.shape[1:]
+        if rng is not None:
+            for i in range(len(idx)):
+                if rng.random() < 0.5:  # mirror left-right: x -> W-1-x, theta -> pi - theta
+                    rgb[i], mask[i] = rgb[i, :, ::-1], mask[i, :, ::-1]
+                    action[i, 0] = W - 1 - action[i, 0]
+                    action[i, 2] = np.pi - action[i, 2]
+                if rng.random() < 0.5:  # mirror top-bottom: y -> H-1-y, theta -> -theta
+                    rgb[i], mask[i] = rgb[i, ::-1], mask[i, ::-1]
+                    action[i, 1] = H - 1 - action[i, 1]
+                    action[i, 2] = -action[i, 2]
+            gains = rng.uniform(0.8, 1.2, size=(len(idx), 1, 1, 3)) * rng.uniform(0.85, 1.15, size=(len(idx), 1, 1, 1))
+            rgb = np.clip(rgb.astype(np.float32) * gains, 0, 255)
+        return {
+            "rgb": torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float(),
+            "mask": torch.from_numpy(np.ascontiguousarray(mask)),
+            "action": torch.from_numpy(action),
+            "label": torch.from_numpy(self.label[idx] * score_scale),
+        }
+
+
+def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
+    training = optimizer is not None
+    net.train(training)
+    sums: dict[str, float] = {}
+    batches = 0
+    order = rng.permutation(idx) if training else idx
+    for start in range(0, len(order), config.batch_size):
+        b = data.batch(order[start : start + config.batch_size], rng if training else None, config.score_scale)
+        with torch.set_grad_enabled(training):
+            out = net(b["rgb"])
+            terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss)
+        if training:
+            optimizer.zero_grad()
+            terms["total"].backward()
+            optimizer.step()
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach())
+        batches += 1
+    return {k: v / max(batches, 1) for k, v in sums.items()}
+
+
+def train(
+    store_path: Path,
+    out_dir: Path,
+    config: TrainConfig = TrainConfig(),
+    network: NetworkConfig | None = None,
+    backbone_weights: Path | None = None,
+    resume: bool = True,
+    progress: Callable[[str], None] = print,
+) -> Path:
+    """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint."""
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    store = DataStore.open(store_path)
+    h, w = store.image_shape
+    data = TrainingData(store, config)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    last = out_dir / "last.pt"
+    history: list[dict] = []
+    start_epoch = 0
+    if resume and last.exists():
+        net, payload = load_checkpoint(last)
+        history = payload["extra"].get("history", [])
+        start_epoch = int(payload["extra"].get("epoch", 0))
+        optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        if "optimizer" in payload:
+            optimizer.load_state_dict(payload["optimizer"])
+        progress(f"resuming from {last} after epoch {start_epoch}")
+    else:
+        net = ActionFieldNet(network or NetworkConfig(width=w, height=h))
+        if backbone_weights is not None:
+            keys = load_backbone_weights(net, backbone_weights)
+            progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")
+        optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    if (net.config.height, net.config.width) != (h, w):
+        raise ValueError(f"network is {net.config.width}x{net.config.height} but the data is {w}x{h}")
+    progress(
+        f"{len(data.raw_labels)} samples, {len(data.label)} after pruning; "
+        f"{len(data.train_idx)} train / {len(data.val_idx)} validation (held-out scenes)"
+    )
+    rng = np.random.default_rng(config.seed + start_epoch)
+    t_start = time.perf_counter()
+    for epoch in range(start_epoch, config.epochs):
+        t0 = time.perf_counter()
+        tr = _epoch(net, data, data.train_idx, config, optimizer, rng)
+        va = _epoch(net, data, data.val_idx, config, None, rng) if len(data.val_idx) else {}
+        row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0,
+               **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
+        history.append(row)
+        extra = {"epoch": epoch + 1, "history": history, "train_config": _jsonable(asdict(config)),
+                 "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
+                          "scenes": int(store.n_scenes)}}
+        save_checkpoint(last, net, extra, optimizer=optimizer)
+        write_curves(out_dir, history)
+        progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}  "
+                 f"({row['seconds']:.0f} s)")
+    progress(f"trained in {time.perf_counter() - t_start:.0f} s")
+    return last
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_jsonable(v) for v in d]
+    return d
+
+
+def write_curves(out_dir: Path, history: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted({k for row in history for k in row})
+    with (out_dir / "loss_curves.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(history)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    epochs = [r["epoch"] for r in history]
+    for ax, term in zip(axes, ("total", "L_a", "L_angle")):
+        for split in ("train", "val"):
+            key = f"{split}_{term}"
+            if key in keys:
+                ax.plot(epochs, [r.get(key, np.nan) for r in history], label=split)
+        ax.set_title(term)
+        ax.set_xlabel("epoch")
+        ax.set_yscale("log")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_dir / "loss_curves.png", dpi=90)
+    plt.close(fig)

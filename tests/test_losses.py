@@ -1,0 +1,94 @@
+import math
+
+import numpy as np
+import torch
+
+from policies.losses import LossWeights, action_field_loss, enlarged_action_mask, forward_warp
+
+
+def smooth_l1(x: float) -> float:
+    return 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5
+
+
+def test_enlarged_action_mask_is_a_radius_3_disk_clipped_to_the_garment():
+    garment = torch.ones(1, 11, 11, dtype=torch.bool)
+    garment[0, :, 7:] = False  # garment stops at column 6
+    m = enlarged_action_mask(torch.tensor([[5.0, 5.0]]), garment, radius=3)[0]
+    expected = np.zeros((11, 11))
+    for r in range(11):
+        for c in range(7):
+            expected[r, c] = (r - 5) ** 2 + (c - 5) ** 2 <= 9
+    assert np.array_equal(m.numpy(), expected)
+    assert expected.sum() == 29 - 6  # full disk of 29 pixels, 6 beyond column 6
+
+
+def _setup(H=5, W=5):
+    garment = torch.zeros(1, H, W, dtype=torch.bool)
+    garment[0, 1:4, 1:4] = True  # 9 garment pixels, 16 background
+    out = {
+        "score": torch.full((1, H, W), 0.5),
+        "sin": torch.full((1, H, W), 0.6),
+        "cos": torch.full((1, H, W), 0.6),
+        "distance_px": torch.full((1, H, W), 20.0),
+    }
+    action = torch.tensor([[2.0, 2.0, math.pi / 2, 10.0]])  # centre, straight down (+y), 10 px
+    return garment, out, action
+
+
+def test_each_loss_term_matches_a_hand_computation():
+    garment, out, action = _setup()
+    w = LossWeights(radius_px=1)  # disk of radius 1: the centre and its 4 neighbours, all garment
+    t = action_field_loss(out, garment, action, torch.tensor([0.1]), d_base_px=10.0, weights=w)
+    n = 25.0
+    assert math.isclose(t["L_a"].item(), 5 * smooth_l1(0.5 - 0.1) / n, rel_tol=1e-6)
+    assert math.isclose(t["L_b"].item(), 16 * smooth_l1(0.5 + 1.0) / n, rel_tol=1e-6)
+    assert math.isclose(t["L_sin"].item(), 5 * smooth_l1(0.6 - 1.0) / n, rel_tol=1e-6)
+    assert math.isclose(t["L_cos"].item(), 5 * smooth_l1(0.6 - 0.0) / n, abs_tol=1e-7)
+    assert math.isclose(t["L_p"].item(), 5 * (0.72 - 1.0) ** 2 / n, rel_tol=1e-6)
+    assert math.isclose(t["L_distance"].item(), 5 * smooth_l1(2.0 - 1.0) / n, rel_tol=1e-6)
+    expected_total = (t["L_a"] + 0.001 * t["L_b"] + 0.1 * (t["L_sin"] + t["L_cos"] + t["L_p"]) + 0.1 * t["L_distance"]).item()
+    assert math.isclose(t["total"].item(), expected_total, rel_tol=1e-6)
+    assert "L_shape" not in t
+
+
+def test_shape_loss_is_added_with_its_weight():
+    garment, out, action = _setup()
+    target = torch.zeros(1, 5, 5)
+    w = LossWeights(lambda_s=25.0)
+    t = action_field_loss(out, garment, action, torch.tensor([0.1]), 10.0, w, target_mask=target)
+    base = action_field_loss(out, garment, action, torch.tensor([0.1]), 10.0, LossWeights())
+    assert math.isclose(t["total"].item(), base["total"].item() + 25.0 * t["L_shape"].item(), rel_tol=1e-6)
+    # d * (cos, sin) = 20 * (0.6, 0.6) = 12 px: everything leaves the 5x5 image.
+    assert math.isclose(t["L_shape"].item(), 0.0, abs_tol=1e-9)
+
+
+def test_integer_shift_moves_a_mask_exactly():
+    mask = torch.zeros(1, 8, 10)
+    mask[0, 2:5, 1:4] = 1.0
+    warped = forward_warp(mask, torch.full((1, 8, 10), 3.0), torch.full((1, 8, 10), -1.0))
+    expected = torch.zeros(1, 8, 10)
+    expected[0, 1:4, 4:7] = 1.0
+    assert torch.equal(warped, expected)
+
+
+def test_warp_conserves_mass_away_from_the_border():
+    torch.manual_seed(0)
+    mask = torch.zeros(2, 20, 20)
+    mask[:, 6:14, 6:14] = torch.rand(2, 8, 8)
+    dx, dy = torch.rand(2, 20, 20) * 3 - 1.5, torch.rand(2, 20, 20) * 3 - 1.5
+    warped = forward_warp(mask, dx, dy)
+    assert torch.allclose(warped.sum(dim=(1, 2)), mask.sum(dim=(1, 2)), rtol=1e-5)
+    # A half-pixel shift splits a pixel's value equally between two neighbours.
+    one = torch.zeros(1, 5, 5)
+    one[0, 2, 2] = 1.0
+    half = forward_warp(one, torch.full((1, 5, 5), 0.5), torch.zeros(1, 5, 5))
+    assert torch.isclose(half[0, 2, 2], torch.tensor(0.5)) and torch.isclose(half[0, 2, 3], torch.tensor(0.5))
+
+
+def test_warp_gradient_matches_finite_differences():
+    torch.manual_seed(1)
+    mask = torch.rand(1, 6, 6, dtype=torch.double)
+    # Keep targets away from integer boundaries, where floor() jumps.
+    dx = (torch.rand(1, 6, 6, dtype=torch.double) * 0.6 + 0.2).requires_grad_()
+    dy = (torch.rand(1, 6, 6, dtype=torch.double) * 0.6 + 0.2).requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b: forward_warp(mask, a, b), (dx, dy), eps=1e-6, atol=1e-5)

@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+import torch
+
+from drivers.errors import PolicyError
+from drivers.types import Frame
+from policies.action_field import ActionFieldPolicy
+from policies.base import Policy
+from policies.checkpoint import load_checkpoint, save_checkpoint
+from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
+
+
+def torchvision_resnet18_encoder_keys() -> set[str]:
+    """The state-dict keys torchvision's resnet18 has, minus its fc layer."""
+    bn = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+    keys = {"conv1.weight", *(f"bn1.{k}" for k in bn)}
+    for layer in range(1, 5):
+        for block in range(2):
+            p = f"layer{layer}.{block}"
+            keys |= {f"{p}.conv1.weight", f"{p}.conv2.weight"}
+            keys |= {f"{p}.bn1.{k}" for k in bn} | {f"{p}.bn2.{k}" for k in bn}
+            if layer > 1 and block == 0:
+                keys |= {f"{p}.downsample.0.weight"} | {f"{p}.downsample.1.{k}" for k in bn}
+    return keys
+
+
+def test_encoder_uses_torchvision_resnet18_names():
+    assert set(ActionFieldNet().encoder.state_dict()) == torchvision_resnet18_encoder_keys()
+
+
+def test_backbone_weights_load_from_a_torchvision_style_file(tmp_path):
+    donor = ActionFieldNet()
+    state = {k: torch.randn_like(v.float()) if v.is_floating_point() else v for k, v in donor.encoder.state_dict().items()}
+    state["fc.weight"] = torch.zeros(1000, 512)  # torchvision files carry the classifier too
+    path = tmp_path / "resnet18.pth"
+    torch.save(state, path)
+    net = ActionFieldNet()
+    used = load_backbone_weights(net, path)
+    assert "fc.weight" not in used and len(used) == len(torchvision_resnet18_encoder_keys())
+    assert torch.equal(net.encoder.layer3[1].conv2.weight, state["layer3.1.conv2.weight"])
+    torch.save({"something": torch.zeros(3)}, tmp_path / "other.pth")
+    with pytest.raises(PolicyError, match="no resnet18"):
+        load_backbone_weights(net, tmp_path / "other.pth")
+
+
+def test_outputs_have_the_input_resolution_and_the_heads_ranges():
+    cfg = NetworkConfig(width=64, height=48)
+    net = ActionFieldNet(cfg).eval()
+    with torch.no_grad():
+        out = net(torch.randint(0, 256, (2, 3, 48, 64)))
+    for key in ("score", "sin", "cos", "distance_px"):
+        assert out[key].shape == (2, 48, 64)
+    assert out["sin"].abs().max() <= 1 and out["cos"].abs().max() <= 1
+    d_b = 10.0 * 64 / 128
+    assert cfg.d_base_px == d_b
+    assert out["distance_px"].min() >= 0.25 * d_b and out["distance_px"].max() <= 3.0 * d_b
+
+
+def test_checkpoint_round_trip_in_fp16_and_bad_files(tmp_path):
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, net, {"note": "test"}, half=True)
+    loaded, payload = load_checkpoint(path)
+    assert payload["extra"]["note"] == "test"
+    x = torch.randint(0, 256, (1, 3, 48, 64))
+    with torch.no_grad():
+        a, b = net(x)["score"], loaded(x)["score"]
+    assert torch.allclose(a, b, atol=0.05)
+    with pytest.raises(PolicyError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(PolicyError, match="truncated"):
+        load_checkpoint(truncated)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": 1}, foreign)
+    with pytest.raises(PolicyError, match="not a robot-app"):
+        load_checkpoint(foreign)
+    mismatched = tmp_path / "mismatched.pt"
+    payload = torch.load(path, weights_only=False)
+    payload["network"]["score_channels"] = [8, 8, 8]
+    torch.save(payload, mismatched)
+    with pytest.raises(PolicyError, match="does not match"):
+        load_checkpoint(mismatched)
+
+
+def test_action_field_policy_picks_the_best_garment_pixel():
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    policy = ActionFieldPolicy(net)
+    assert isinstance(policy, Policy)
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    mask = np.zeros((96, 128), bool)
+    mask[30:70, 40:90] = True
+    frame = Frame(rgb, np.ones((96, 128), np.float32), __import__("drivers").CameraIntrinsics(128, 96, 100, 100, 63.5, 47.5), 0.0)
+    decision = policy.act(frame, mask, k=5)
+    assert len(decision.candidates) == 5
+    for a in decision.candidates:
+        assert mask[int(round(a.y_px)), int(round(a.x_px))]
+    scores = [a.score for a in decision.candidates]
+    assert scores == sorted(scores, reverse=True)
+    # The chosen one is the highest score of the network inside the (eroded) mask.
+    maps = policy.maps(rgb)
+    best = decision.action
+    assert np.isclose(best.score, maps["score"][int(best.y_px // 2), int(best.x_px // 2)])
+    assert decision.field.score.shape == mask.shape
