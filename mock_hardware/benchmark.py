@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import statistics
 import time
@@ -76,9 +77,11 @@ def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo:
     result = {"median_s": med}
     if workers > 1:
         one_rate = samples / sum(t["sample"])
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: a forked child of a process holding an EGL context hangs.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
             t0 = time.perf_counter()
-            runs = list(pool.map(_worker, [(garment, vertices, samples, 100 + i) for i in range(workers)]))
+            # Every worker does the same work as the single run, so the rates compare.
+            runs = list(pool.map(_worker, [(garment, vertices, samples, 0) for _ in range(workers)]))
             wall = time.perf_counter() - t0
         total = sum(n for n, _ in runs)
         per_worker = [n / e for n, e in runs]
