@@ -1,0 +1,288 @@
+"""Universal Robots e-series arm over RTDE (ur_rtde), with force-limited pulls.
+
+The pull: moveL above the start at a safe height -> moveUntilContact down
+-> force mode on z (press with a set force) while speedL slides in x, y
+by d -> force mode off -> lift -> clear pose. Every value comes from
+``URConfig``; every failure path ends with force mode stopped, the tip
+lifted where the robot still moves, and an ArmError that says what
+happened.
+
+Testing seam: ``interfaces`` builds the (control, receive) pair; by
+default it opens ``rtde_control.RTDEControlInterface`` and
+``rtde_receive.RTDEReceiveInterface`` (imported only here, only then).
+The simulated stand-in in ``mock_hardware.ur_standin`` has the same
+methods, its TCP moving in the MuJoCo cell.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from drivers.errors import ArmError, SafetyError
+from drivers.kinematics import URKinematics
+from drivers.types import PullCommand, PullResult
+
+# Tool pointing straight down (tool z = base -z): rotation vector (pi, 0, 0).
+DOWN_RV = (np.pi, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Axis-aligned box in the base frame the TCP must stay inside."""
+
+    lo: tuple[float, float, float] = (-0.45, -0.75, -0.01)
+    hi: tuple[float, float, float] = (0.45, -0.2, 0.40)
+
+    def contains(self, p: np.ndarray, margin: float = 0.0) -> bool:
+        p = np.asarray(p)[:3]
+        return bool(np.all(p >= np.array(self.lo) - margin) and np.all(p <= np.array(self.hi) + margin))
+
+
+@dataclass(frozen=True)
+class URConfig:
+    ip: str = "192.168.1.10"
+    model: str = "ur5e"
+    tcp_offset: tuple[float, ...] = (0.0, 0.0, 0.12, 0.0, 0.0, 0.0)  # flange -> rubber tip, m / rotation vector
+    table_z_m: float = 0.0  # table surface in the base frame
+    approach_height_m: float = 0.08  # above the table, before descending
+    move_speed_m_s: float = 0.15
+    move_accel_m_s2: float = 0.5
+    contact_speed_m_s: float = 0.03
+    slide_speed_m_s: float = 0.1
+    slide_accel_m_s2: float = 0.5
+    press_force_n: float = 5.0
+    hard_force_limit_n: float = 25.0
+    max_press_travel_m: float = 0.03  # force mode may sink the tip at most this far
+    period_s: float = 0.002  # 500 Hz control loop
+    watchdog_hz: float = 10.0
+    connect_retries: int = 3
+    retry_delay_s: float = 1.0
+    clear_pose: tuple[float, ...] = (0.0, -0.3, 0.35, np.pi, 0.0, 0.0)
+    workspace: Workspace = field(default_factory=Workspace)
+
+
+def _default_interfaces(ip: str) -> tuple[Any, Any]:
+    import rtde_control
+    import rtde_receive
+
+    return rtde_control.RTDEControlInterface(ip), rtde_receive.RTDEReceiveInterface(ip)
+
+
+def _rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
+    import cv2
+
+    R, _ = cv2.Rodrigues(np.asarray(rv, dtype=float).reshape(3, 1))
+    return R
+
+
+def pose_to_matrix(pose: list[float] | np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = _rotvec_to_matrix(np.asarray(pose[3:6]))
+    T[:3, 3] = pose[:3]
+    return T
+
+
+SAFETY_MODES = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 5: "safeguard stop",
+                6: "system emergency stop", 7: "robot emergency stop", 8: "violation", 9: "fault"}
+
+
+class URArm:
+    def __init__(self, config: URConfig = URConfig(), interfaces: Callable[[str], tuple[Any, Any]] = _default_interfaces,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.config = config
+        self.identity = f"{config.model}:{config.ip}"
+        self._interfaces = interfaces
+        self._sleep = sleep
+        self.control: Any = None
+        self.receive: Any = None
+        self.kinematics = URKinematics(config.model, pose_to_matrix(config.tcp_offset))
+
+    # --- connection --------------------------------------------------------------
+    def connect(self) -> None:
+        last: Exception | None = None
+        for attempt in range(1, self.config.connect_retries + 1):
+            try:
+                self.control, self.receive = self._interfaces(self.config.ip)
+                break
+            except RuntimeError as exc:  # ur_rtde raises RuntimeError when it cannot connect
+                last = exc
+                if attempt < self.config.connect_retries:
+                    self._sleep(self.config.retry_delay_s)
+        else:
+            raise ArmError(
+                f"could not reach the UR at {self.config.ip} after {self.config.connect_retries} tries ({last}); "
+                "check the cable and IP, and that the robot is powered on and in Remote Control mode"
+            )
+        self._raise_if_stopped("connecting")
+        if not self.control.isProgramRunning():
+            raise ArmError(
+                f"connected to {self.config.ip} but the RTDE control script is not running; "
+                "switch the pendant to Remote Control and release any stop, then connect again"
+            )
+        self.control.setTcp(list(self.config.tcp_offset))
+        self.control.setWatchdog(self.config.watchdog_hz)
+
+    def disconnect(self) -> None:
+        if self.control is not None:
+            try:
+                self.control.forceModeStop()
+                self.control.stopScript()
+            finally:
+                self.control.disconnect()
+                if self.receive is not None:
+                    self.receive.disconnect()
+                self.control = self.receive = None
+
+    def __enter__(self) -> "URArm":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    # --- state -----------------------------------------------------------------------
+    def tcp_pose(self) -> np.ndarray:
+        return pose_to_matrix(self.receive.getActualTCPPose())
+
+    def joint_positions(self) -> np.ndarray:
+        return np.asarray(self.receive.getActualQ())
+
+    def tcp_force(self) -> np.ndarray:
+        return np.asarray(self.receive.getActualTCPForce())
+
+    def stop_state(self) -> str | None:
+        if self.receive.isEmergencyStopped():
+            return "emergency stop"
+        if self.receive.isProtectiveStopped():
+            return "protective stop"
+        mode = int(self.receive.getSafetyMode())
+        if mode not in (1, 2):
+            return SAFETY_MODES.get(mode, f"safety mode {mode}")
+        return None
+
+    def _raise_if_stopped(self, doing: str) -> None:
+        state = self.stop_state()
+        if state is not None:
+            raise ArmError(f"the robot is in {state} ({doing}); clear it on the pendant, then retry")
+
+    # --- motions ---------------------------------------------------------------------
+    def _pose(self, xyz: np.ndarray) -> list[float]:
+        return [float(xyz[0]), float(xyz[1]), float(xyz[2]), *DOWN_RV]
+
+    def move_clear(self) -> None:
+        self._checked(self.control.moveL, list(self.config.clear_pose), self.config.move_speed_m_s, self.config.move_accel_m_s2)
+
+    def _checked(self, motion: Callable, *args: Any) -> Any:
+        try:
+            ok = motion(*args)
+        except RuntimeError as exc:
+            raise ArmError(f"lost the connection to the UR during a motion ({exc}); check the network, then reconnect") from None
+        self.control.kickWatchdog()
+        self._raise_if_stopped("moving")
+        if ok is False:
+            raise ArmError("the robot refused the motion; check the pendant's log")
+        return ok
+
+    def plan_pull(self, command: PullCommand) -> dict[str, np.ndarray]:
+        """The pull's poses, checked against the workspace and the arm's reach."""
+        c = self.config
+        start = np.asarray(command.start_base, dtype=float).copy()
+        start[2] = c.table_z_m
+        direction = np.asarray(command.direction_base, dtype=float)
+        direction = direction / max(np.linalg.norm(direction[:2]), 1e-12)
+        end = start + np.array([direction[0], direction[1], 0.0]) * command.distance_m
+        above = np.array([0, 0, c.approach_height_m])
+        points = {"approach": start + above, "press": start, "slide end": end, "lift": end + above}
+        for name, p in points.items():
+            if not c.workspace.contains(p, margin=1e-6):
+                raise SafetyError(
+                    f"the {name} point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m is outside the workspace "
+                    f"{c.workspace.lo}..{c.workspace.hi}; choose another action or widen the workspace in the config"
+                )
+        poses = {name: pose_to_matrix(self._pose(p)) for name, p in points.items()}
+        self.kinematics.check_reachable(poses)
+        return points
+
+    def pull(self, command: PullCommand) -> PullResult:
+        c = self.config
+        if command.press_force_n > c.hard_force_limit_n:
+            raise SafetyError(f"press force {command.press_force_n} N is above the hard limit {c.hard_force_limit_n} N")
+        points = self.plan_pull(command)  # refuses before any motion
+        self._raise_if_stopped("before a pull")
+        times: list[float] = []
+        forces: list[float] = []
+        tcps: list[np.ndarray] = []
+        contact = False
+        slid = 0.0
+        try:
+            self._checked(self.control.moveL, self._pose(points["approach"]), c.move_speed_m_s, c.move_accel_m_s2)
+            self.control.zeroFtSensor()
+            down = [0.0, 0.0, -c.contact_speed_m_s, 0.0, 0.0, 0.0]
+            contact = bool(self._checked(self.control.moveUntilContact, down, [0.0, 0.0, -1.0, 0.0, 0.0, 0.0], c.move_accel_m_s2))
+            if not contact:
+                raise ArmError("moveUntilContact returned without contact")
+            contact_z = float(self.receive.getActualTCPPose()[2])
+            direction = points["slide end"][:2] - points["press"][:2]
+            length = float(np.linalg.norm(direction))
+            unit = direction / max(length, 1e-12)
+            start_xy = np.asarray(self.receive.getActualTCPPose()[:2])
+            selection = [0, 0, 1, 0, 0, 0]
+            wrench = [0.0, 0.0, -command.press_force_n, 0.0, 0.0, 0.0]
+            limits = [0.05, 0.05, 0.05, 0.5, 0.5, 0.5]
+            velocity = [float(unit[0] * c.slide_speed_m_s), float(unit[1] * c.slide_speed_m_s), 0.0, 0.0, 0.0, 0.0]
+            t_begin = time.perf_counter()
+            while True:
+                t_period = self.control.initPeriod()
+                self.control.forceMode([0.0] * 6, selection, wrench, 2, limits)
+                self.control.speedL(velocity, c.slide_accel_m_s2, c.period_s)
+                self.control.kickWatchdog()
+                pose = np.asarray(self.receive.getActualTCPPose())
+                force = np.asarray(self.receive.getActualTCPForce())
+                times.append(time.perf_counter() - t_begin)
+                forces.append(float(abs(force[2])))
+                tcps.append(pose[:3])
+                state = self.stop_state()
+                if state is not None:
+                    raise ArmError(f"the robot went into {state} during the slide; the pull was aborted")
+                if np.linalg.norm(force[:3]) > c.hard_force_limit_n:
+                    raise SafetyError(
+                        f"measured force {np.linalg.norm(force[:3]):.1f} N exceeded the hard limit {c.hard_force_limit_n:.1f} N; "
+                        "the slide was aborted and the tip lifted"
+                    )
+                if not c.workspace.contains(pose, margin=0.005) or pose[2] < contact_z - c.max_press_travel_m:
+                    raise SafetyError(f"the TCP left the workspace at ({pose[0]:.3f}, {pose[1]:.3f}, {pose[2]:.3f}) m; the slide was aborted")
+                slid = float(np.dot(pose[:2] - start_xy, unit))
+                if slid >= length:
+                    break
+                self.control.waitPeriod(t_period)
+            self.control.speedStop(c.slide_accel_m_s2)
+            self.control.forceModeStop()
+            lift = self.tcp_pose()[:3, 3] + np.array([0.0, 0.0, c.approach_height_m])
+            self._checked(self.control.moveL, self._pose(lift), c.move_speed_m_s, c.move_accel_m_s2)
+            self.move_clear()
+        except (ArmError, RuntimeError) as exc:
+            self._abort()
+            if isinstance(exc, RuntimeError):
+                raise ArmError(f"lost the connection to the UR during the pull ({exc}); check the network, then reconnect") from None
+            raise
+        return PullResult(contact, True, slid, np.asarray(times), np.asarray(forces), np.asarray(tcps).reshape(-1, 3), "")
+
+    def _abort(self) -> None:
+        """Stop pressing; lift if the robot can still move. Never raises."""
+        for call in (lambda: self.control.speedStop(self.config.slide_accel_m_s2), self.control.forceModeStop):
+            try:
+                call()
+            except Exception:
+                pass
+        try:
+            if self.stop_state() is None:
+                pose = np.asarray(self.receive.getActualTCPPose())
+                lift = pose[:3] + np.array([0.0, 0.0, self.config.approach_height_m])
+                self.control.moveL(self._pose(lift), self.config.move_speed_m_s, self.config.move_accel_m_s2)
+        except Exception:
+            pass
