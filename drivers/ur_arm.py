@@ -49,8 +49,10 @@ class URConfig:
     model: str = "ur5e"
     tcp_offset: tuple[float, ...] = (0.0, 0.0, 0.12, 0.0, 0.0, 0.0)  # flange -> rubber tip, m / rotation vector
     table_z_m: float = 0.0  # table surface in the base frame
-    approach_height_m: float = 0.08  # above the table, before descending
-    move_speed_m_s: float = 0.15
+    # Above the table before descending and after lifting: clears a hard-crumpled
+    # pile (up to ~8 cm) so that free moves never drag the garment.
+    approach_height_m: float = 0.15
+    move_speed_m_s: float = 0.25
     move_accel_m_s2: float = 0.5
     contact_speed_m_s: float = 0.03
     slide_speed_m_s: float = 0.1

@@ -24,6 +24,10 @@ from mock_hardware.cell import SimCell
 T_WORLD_BASE = np.array([[1.0, 0, 0, 0.0], [0, 1.0, 0, 0.62], [0, 0, 1.0, 0.0], [0, 0, 0, 1.0]])
 
 
+# Where the arm waits: beside the table, outside the camera's view (x > 0.65 m).
+CLEAR_POSE = (0.75, -0.5, 0.30, *DOWN_RV)
+
+
 @dataclass
 class FaultPlan:
     protective_stop_after_periods: int | None = None
@@ -36,7 +40,7 @@ def standin_config(**overrides) -> URConfig:
     """URConfig matching the simulated cell: workspace = the table in view, in the base frame."""
     lo = (-0.6, -0.62 - 0.45, -0.01)
     hi = (0.6, -0.62 + 0.45, 0.45)
-    base = dict(ip="sim", model="ur10e", workspace=Workspace(lo, hi), clear_pose=(0.0, 0.0 - 0.35, 0.35, *DOWN_RV),
+    base = dict(ip="sim", model="ur10e", workspace=Workspace(lo, hi), clear_pose=CLEAR_POSE,
                 press_force_n=3.0, hard_force_limit_n=15.0, contact_speed_m_s=0.1, slide_speed_m_s=0.3)
     base.update(overrides)
     return URConfig(**base)
@@ -65,6 +69,10 @@ class SimRTDE:
         self.spike_steps = 0
         self._filtered = np.zeros(3)
         self._force_offset = np.zeros(3)
+        # The arm starts at its clear pose.
+        clear_tcp = np.array([*CLEAR_POSE[:2], CLEAR_POSE[2] + cell.physics.tip_radius_m, 1.0])
+        clear_world = (T_world_base @ clear_tcp)[:3]
+        cell.teleport_tip(clear_world)
         self._setpoint_world = cell.tip_xyz.copy()
         self._q = URKinematics.HOME_Q.copy()
         self.log: list[str] = []
@@ -113,11 +121,12 @@ class SimRTDE:
         start = self._setpoint_world.copy()
         clear = float(self.cell.vertices[:, 2].max()) + self.cell.physics.tip_radius_m + 0.015
         if min(start[2], target_tip_world[2]) > clear and not self.force_mode_active:
-            # Free-space motion above everything: its duration changes nothing
-            # in the cloth, so skip simulating it.
+            # Free-space motion above everything: jump the tip there, but let
+            # the cloth have the time the motion takes to settle (up to 1 s).
+            duration = float(np.linalg.norm(target_tip_world - start)) / max(speed, 1e-6)
             self.cell.teleport_tip(target_tip_world)
             self._setpoint_world = target_tip_world.copy()
-            self._step()
+            self.cell.settle(max_time_s=min(duration, 1.0), speed_tol_m_s=0.02, min_time_s=self.cell.dt)
             return
         n = max(1, int(np.linalg.norm(target_tip_world - start) / max(speed, 1e-6) / self.cell.dt))
         for k in range(1, n + 1):
@@ -176,6 +185,7 @@ class SimRTDE:
     def setTcp(self, offset: list[float]) -> bool:
         self._call("setTcp")
         self.tcp_offset = list(offset)
+        self.kinematics = URKinematics(self.kinematics.name, pose_to_matrix(self.tcp_offset))
         return True
 
     def setWatchdog(self, hz: float) -> bool:

@@ -160,6 +160,144 @@ def data_generate(
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
 
+camera_app = typer.Typer(help="The RealSense camera.", no_args_is_help=True)
+app.add_typer(camera_app, name="camera")
+
+
+@camera_app.command("list")
+def camera_list() -> None:
+    """List connected RealSense devices with their serials."""
+    from drivers.realsense import list_devices
+
+    devices = list_devices()
+    if not devices:
+        typer.echo("no RealSense camera connected")
+    for d in devices:
+        typer.echo(f"{d['serial']}  {d['name']}  firmware {d['firmware']}  USB {d['usb']}")
+
+
+@camera_app.command("record")
+def camera_record(
+    out: Annotated[Path, typer.Option(help="Recording to write (.db3).")],
+    seconds: Annotated[float, typer.Option(help="How long to record.")] = 5.0,
+    serial: Annotated[Optional[str], typer.Option(help="Device serial (default: the only one).")] = None,
+    from_sim: Annotated[bool, typer.Option(help="Record the simulated cell's camera instead (no hardware).")] = False,
+    garment: GarmentOpt = "tshirt",
+    seed: SeedOpt = 0,
+) -> None:
+    """Record colour + depth to a file the driver can play back (--cell config or tests)."""
+    if out.suffix != ".db3":
+        raise RobotAppError(f"{out}: current librealsense records ROS 2 bags; use a .db3 file name")
+    if from_sim:
+        from mock_hardware.drivers import MockCamera
+        from mock_hardware.realsense_recording import write_recording
+        from robot_app.sim_setup import make_sim_cell
+
+        cell = make_sim_cell(garment, None, "hard", seed)
+        with MockCamera(cell) as camera:
+            frames = [camera.capture() for _ in range(max(1, int(seconds * 30)))]
+        write_recording(out, frames)
+        typer.echo(f"wrote {len(frames)} simulated frames to {out}")
+        return
+    import time as _time
+
+    from drivers.realsense import _rs
+
+    rs = _rs()
+    cfg = rs.config()
+    if serial:
+        cfg.enable_device(serial)
+    cfg.enable_stream(rs.stream.color, 640, 480, rs.format.rgb8, 30)
+    cfg.enable_stream(rs.stream.depth, 640, 480, rs.format.z16, 30)
+    cfg.enable_record_to_file(str(out))
+    pipeline = rs.pipeline()
+    try:
+        pipeline.start(cfg)
+    except RuntimeError as exc:
+        raise RobotAppError(f"could not start the camera ({exc}); `robot-app camera list` shows what is connected") from None
+    t_end = _time.time() + seconds
+    n = 0
+    try:
+        while _time.time() < t_end:
+            pipeline.wait_for_frames(2000)
+            n += 1
+    finally:
+        pipeline.stop()
+    typer.echo(f"recorded {n} framesets to {out}")
+
+
+@camera_app.command("reset")
+def camera_reset(serial: Annotated[str, typer.Option(help="Serial of the one device to reset.")]) -> None:
+    """Hardware-reset one RealSense (never every camera on the bus)."""
+    from drivers.realsense import hardware_reset
+
+    hardware_reset(serial)
+    typer.echo(f"reset {serial}")
+
+
+arm_app = typer.Typer(help="The UR arm.", no_args_is_help=True)
+app.add_typer(arm_app, name="arm")
+
+
+@arm_app.command("check")
+def arm_check(
+    ip: Annotated[str, typer.Option(help="Robot IP, or 'sim' for the RTDE stand-in on the simulated cell.")],
+    model: Annotated[str, typer.Option(help="ur3e, ur5e, ur10e or ur16e.")] = "ur5e",
+) -> None:
+    """Connect, read pose, joints and forces, report; never moves the arm."""
+    from drivers.ur_arm import URArm, URConfig
+
+    if ip == "sim":
+        from mock_hardware.cell import SimCell
+        from mock_hardware.garments import catalogue_outline
+        from mock_hardware.ur_standin import SimRTDE, standin_config, standin_interfaces
+
+        arm = URArm(standin_config(), standin_interfaces(SimRTDE(SimCell(catalogue_outline("towel")))))
+    else:
+        arm = URArm(URConfig(ip=ip, model=model))
+    with arm:
+        T = arm.tcp_pose()
+        q = arm.joint_positions()
+        f = arm.tcp_force()
+        state = arm.stop_state() or "normal"
+    typer.echo(f"connected to {arm.identity}: safety {state}")
+    typer.echo(f"TCP position (base) {T[0, 3]:+.4f} {T[1, 3]:+.4f} {T[2, 3]:+.4f} m")
+    typer.echo("joints (deg) " + " ".join(f"{np.rad2deg(v):+8.2f}" for v in q))
+    typer.echo(f"TCP force {f[0]:+.2f} {f[1]:+.2f} {f[2]:+.2f} N")
+    fk = arm.kinematics.fk(q)
+    typer.echo(f"FK of the joints vs the reported TCP: {np.linalg.norm(fk[:3, 3] - T[:3, 3]) * 1000:.2f} mm")
+
+
+@bench_app.command("kinematics")
+def bench_kinematics(
+    model: Annotated[str, typer.Option(help="ur3e, ur5e, ur10e or ur16e.")] = "ur10e",
+    pulls: Annotated[int, typer.Option(help="Random pulls to check.")] = 50,
+) -> None:
+    """Time the reachability check of one pull (its four poses) in milliseconds."""
+    import statistics
+    import time
+
+    from drivers.types import PullCommand
+    from drivers.ur_arm import URArm, Workspace
+    from mock_hardware.ur_standin import standin_config
+
+    arm = URArm(standin_config(model=model, workspace=Workspace((-2, -2, -1), (2, 2, 2))), interfaces=None)
+    rng = np.random.default_rng(0)
+    times, refused = [], 0
+    for _ in range(pulls):
+        start = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-1.0, -0.3), 0.0])
+        theta = rng.uniform(-np.pi, np.pi)
+        cmd = PullCommand(start, np.array([np.cos(theta), np.sin(theta), 0.0]), rng.uniform(0.03, 0.3), 3.0)
+        t = time.perf_counter()
+        try:
+            arm.plan_pull(cmd)
+        except RobotAppError:
+            refused += 1
+        times.append((time.perf_counter() - t) * 1000)
+    typer.echo(f"{model}: reachability of one pull (4 poses, IK each): median {statistics.median(times):.1f} ms, "
+               f"max {max(times):.1f} ms over {pulls} pulls ({refused} refused)")
+
+
 @app.command("train")
 def train_cmd(
     data: Annotated[Path, typer.Option(help="Zarr store written by `robot-app data generate`.")],
@@ -190,6 +328,7 @@ def run_trial(
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="Which cell: 'sim' (MuJoCo, default) or 'real'.")] = "sim",
     policy: Annotated[str, typer.Option(help="heuristic or random.")] = "heuristic",
+    arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
     seed: SeedOpt = 0,
     vertices: VerticesOpt = 400,
@@ -214,7 +353,7 @@ def run_trial(
         )
     stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
-    setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance)
+    setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm)
     runner = sim_trial_runner(setup, make_policy(policy, seed), folder, TrialConfig(press_force, dry_run=dry_run, stop=stop), typer.echo)
     typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
     result = runner.run()

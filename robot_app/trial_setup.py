@@ -33,6 +33,7 @@ class SimTrialSetup:
     seed: int = 0
     vertices: int = 400
     random_appearance: bool = False
+    arm: str = "sim"  # "sim": the cell's own tip; "ur-sim": the UR driver through the RTDE stand-in
 
 
 def default_trial_folder(root: Path, label: str, seed: int) -> Path:
@@ -45,14 +46,26 @@ def sim_trial_runner(setup: SimTrialSetup, policy: Policy, folder: Path, config:
 
     cell = make_sim_cell(setup.garment, setup.garment_file, setup.difficulty, setup.seed, setup.vertices, setup.random_appearance)
     camera = MockCamera(cell)
-    arm = MockArm(cell)
     camera.connect()
-    arm.connect()
     background = Background.from_frame(camera.capture_background())
-    mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    if setup.arm == "sim":
+        arm = MockArm(cell)
+        T_base_camera = camera.T_base_camera
+    elif setup.arm == "ur-sim":
+        import numpy as np
+
+        from drivers.ur_arm import URArm
+        from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_config, standin_interfaces
+
+        arm = URArm(standin_config(press_force_n=config.press_force_n), standin_interfaces(SimRTDE(cell)))
+        T_base_camera = np.linalg.inv(T_WORLD_BASE) @ camera.T_base_camera
+    else:
+        raise ConfigError(f"unknown arm {setup.arm!r} for the simulated cell; choose sim or ur-sim")
+    arm.connect()
+    mapper = TableMapper(camera.intrinsics, T_base_camera)
     metadata = {
         "cell": "sim", "garment": cell.outline.name, "category": cell.outline.category,
-        "difficulty": setup.difficulty, "seed": setup.seed, "vertices": len(cell.vertices),
+        "difficulty": setup.difficulty, "seed": setup.seed, "vertices": len(cell.vertices), "arm_driver": setup.arm,
     }
     return TrialRunner(
         camera, arm, policy, lambda frame: segment(frame, background), mapper, cell.flat_area_m2, folder,
