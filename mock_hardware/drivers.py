@@ -67,11 +67,13 @@ class MockArm:
 
     identity = "sim"
 
-    def __init__(self, cell: SimCell, config: SimPullConfig = SimPullConfig(), workspace_m: float | None = None) -> None:
+    def __init__(self, cell: SimCell, config: SimPullConfig = SimPullConfig(), margin_m: float = 0.04) -> None:
         self.cell = cell
         self.config = config
-        # Half-size of the square the tip may work in, centred on the table.
-        self.workspace_m = workspace_m if workspace_m is not None else 0.6
+        # Half-extents of the rectangle the tip may work in: the table in the
+        # camera's view, less a margin, so no pull drags the garment out of sight.
+        view = np.array(cell.camera.view_extent_m) / 2 - margin_m
+        self.workspace_m = view
 
     def connect(self) -> None:
         self.cell.park_tip()
@@ -101,9 +103,10 @@ class MockArm:
         end = start[:2] + direction[:2] * command.distance_m
         for name, point in (("start", start[:2]), ("end", end)):
             if np.any(np.abs(point) > self.workspace_m):
+                limit = np.broadcast_to(self.workspace_m, (2,))
                 raise SafetyError(
                     f"pull {name} ({point[0]:.3f}, {point[1]:.3f}) m is outside the workspace "
-                    f"(+-{self.workspace_m:.2f} m); choose another action"
+                    f"(+-{limit[0]:.2f} x +-{limit[1]:.2f} m); choose another action"
                 )
         theta = float(np.arctan2(direction[1], direction[0]))
         config = SimPullConfig(**{**self.config.__dict__, "press_force_n": command.press_force_n})

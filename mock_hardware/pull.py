@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.types import PullResult
-from mock_hardware.cell import SimCell
+from mock_hardware.cell import SimCell, SimulationError
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,9 @@ class SimPullConfig:
     force_mode_damping_n_s_m: float = 5.0
     # The force a wrist sensor reports is low-pass filtered; so is this one.
     force_filter_s: float = 0.03
+    # A pull moves cloth at well under 1 m/s; faster means the contact solver
+    # blew up (the tip squeezing many stacked layers of a tall pile).
+    max_cloth_speed_m_s: float = 2.5
 
 
 def sim_pull(
@@ -61,6 +64,12 @@ def sim_pull(
     def advance() -> np.ndarray:
         nonlocal filtered
         cell.step()
+        if cell.max_vertex_speed() > config.max_cloth_speed_m_s:
+            cell.position_mode()
+            raise SimulationError(
+                f"the cloth moved faster than {config.max_cloth_speed_m_s} m/s during the pull: the contact "
+                "solver blew up (usually a press into a tall pile); this pull's outcome is not physical"
+            )
         filtered = filtered + alpha * (cell.tip_contact_force() - filtered)
         times.append(float(cell.data.time))
         forces.append(float(filtered[2]))
@@ -116,11 +125,24 @@ def sim_pull(
 
 
 def _lift_and_park(cell: SimCell, config: SimPullConfig) -> None:
+    """Lift clear of every garment point near the tip, then park out of view.
+
+    The park is a jump; made while the tip still touches a tall pile it
+    would fling the garment, so the lift goes on until nothing is near.
+    """
     cell.position_mode()
+    xy = cell.tip_xyz[:2]
+    radius = cell.physics.tip_radius_m
+    clear = max(cell.tip_xyz[2] + config.lift_height_m, cell.surface_height_m(xy, radius_m=0.06) + radius + 0.01)
+    speed = 0.5
     target = cell.tip_xyz
-    target[2] += config.lift_height_m
-    cell.set_tip_target(target)
-    cell.step(max(1, int(0.06 / cell.dt)))
+    while target[2] < clear:
+        target[2] = min(clear, target[2] + speed * cell.dt)
+        cell.set_tip_target(target)
+        cell.step()
+    cell.step(max(1, int(0.03 / cell.dt)))
+    if cell.tip_touches_garment():
+        cell.step(max(1, int(0.1 / cell.dt)))
     cell.park_tip()
 
 

@@ -85,7 +85,10 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                 d_px = float(rng.uniform(d_lo, d_hi))
                 start = pixel_to_table(x_px, y_px, intr, T_base_camera)
                 # Image theta (y down) to table theta (y up): mirror the angle.
-                result = sim_pull(cell, start[:2], -theta, d_px * m_per_px)
+                try:
+                    result = sim_pull(cell, start[:2], -theta, d_px * m_per_px)
+                except SimulationError:
+                    continue  # a local blow-up: this sample's label would be noise
                 after_mask = spec.resize_mask(renderer.garment_mask())
                 rows["action"].append((x_px, y_px, theta, d_px))
                 rows["coverage_delta"].append(cell.coverage() - cov0)

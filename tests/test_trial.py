@@ -137,3 +137,24 @@ def test_run_trial_and_replay_summary_from_the_command_line(tmp_path):
     assert len(lines) == 2
     missing = subprocess.run(cmd + ["replay", str(tmp_path / "nope"), "--summary"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "no trial record" in missing.stderr
+
+
+@pytest.mark.parametrize("garment", ["long_sleeve", "pants", "dress", "jumpsuit", "towel"])
+def test_one_action_trial_runs_for_each_catalogue_garment(tmp_path, garment):
+    setup = SimTrialSetup(garment=garment, difficulty="hard", seed=5)
+    result = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / garment, TrialConfig(stop=StopRule(max_actions=1))).run()
+    assert result.actions == 1
+    record = read_record(tmp_path / garment)
+    assert record.start["category"] == garment
+    assert all(abs(s["coverage"] - s["coverage_truth"]) < 0.03 for s in record.steps)
+
+
+def test_trial_on_a_users_outline_file(tmp_path):
+    import json
+
+    outline = tmp_path / "apron.json"
+    outline.write_text(json.dumps({"name": "apron", "polygon_m": [[0, 0], [0.45, 0], [0.4, 0.5], [0.05, 0.5]]}))
+    setup = SimTrialSetup(garment_file=outline, difficulty="easy", seed=1)
+    result = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=1))).run()
+    assert result.actions == 1
+    assert read_record(tmp_path / "t").start["garment"] == "apron"

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.table_mapping import TableMapper
-from drivers.errors import CalibrationError, PolicyError, SafetyError
+from drivers.errors import CalibrationError, PolicyError, RobotAppError, SafetyError
 from drivers.protocols import Arm, Camera
 from drivers.types import Frame, PullAction, PullCommand
 from policies.base import Policy, PolicyDecision
@@ -29,7 +29,9 @@ from trials.stopping import StopRule
 @dataclass(frozen=True)
 class TrialConfig:
     press_force_n: float = 3.0
-    candidates: int = 5
+    # Ranked alternatives asked of the policy: refused ones (off the garment,
+    # outside the workspace, unreachable) fall through to the next.
+    candidates: int = 20
     dry_run: bool = False
     stop: StopRule = StopRule()
 
@@ -133,7 +135,7 @@ class TrialRunner:
                 t0 = time.perf_counter()
                 decision = self.policy.act(frame, seg.mask, k=self.config.candidates)
                 policy_ms = (time.perf_counter() - t0) * 1e3
-                log.decision(step, decision.field, seg.mask, decision.candidates, None)
+                log.decision(step, decision.field, seg.mask, decision.candidates[:5], None)
                 t1 = time.perf_counter()
                 executed = self._execute(decision, seg.mask, step, log)
                 if executed is None:
@@ -157,6 +159,9 @@ class TrialRunner:
             raise
         except SegmentationError as exc:
             stop_reason = f"segmentation error: {exc}"
+            raise
+        except RobotAppError as exc:  # a driver fault: the record says which
+            stop_reason = f"error: {exc}"
             raise
         finally:
             try:
