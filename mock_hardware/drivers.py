@@ -6,7 +6,7 @@ import numpy as np
 
 from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
-from mock_hardware.cell import SimCell
+from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
 
@@ -110,4 +110,12 @@ class MockArm:
                 )
         theta = float(np.arctan2(direction[1], direction[0]))
         config = SimPullConfig(**{**self.config.__dict__, "press_force_n": command.press_force_n})
-        return sim_pull(self.cell, start[:2], theta, command.distance_m, config)
+        before = self.cell.snapshot()
+        try:
+            return sim_pull(self.cell, start[:2], theta, command.distance_m, config)
+        except SimulationError as exc:
+            # A numerical blow-up is the simulator's fault, not the action's
+            # outcome: undo it and let the caller try the next action.
+            self.cell.restore(before)
+            self.cell.park_tip()
+            raise SafetyError(f"simulated pull refused: {exc}; the cell was put back as it was") from None

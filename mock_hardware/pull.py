@@ -37,9 +37,11 @@ class SimPullConfig:
     force_mode_damping_n_s_m: float = 5.0
     # The force a wrist sensor reports is low-pass filtered; so is this one.
     force_filter_s: float = 0.03
-    # A pull moves cloth at well under 1 m/s; faster means the contact solver
+    # A pull moves cloth at well under 1 m/s; much faster means the contact solver
     # blew up (the tip squeezing many stacked layers of a tall pile).
-    max_cloth_speed_m_s: float = 2.5
+    # (Single vertices jitter at 2-4 m/s in some tall piles without harm;
+    # the fling that motivated this check reached 7.4 m/s.)
+    max_cloth_speed_m_s: float = 6.0
 
 
 def sim_pull(

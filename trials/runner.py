@@ -83,18 +83,23 @@ class TrialRunner:
         return frame, seg, cov, {"capture": (t1 - t0) * 1e3, "segment": (t2 - t1) * 1e3}
 
     # --- choosing an executable action ---------------------------------------------
+    def _refuse(self, step: int, action: PullAction, why: str) -> None:
+        text = f"refused ({action.x_px:.0f}, {action.y_px:.0f}): {why}"
+        self._log.note(step, text)
+        self._record.write("refusal", step=step, text=text)
+
     def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> Iterator[tuple[PullAction, PullCommand]]:
         """Candidates, best first, that start on the garment and map onto the table."""
         h, w = mask.shape
         for action in decision.candidates or [decision.action]:
             col, row = int(round(action.x_px)), int(round(action.y_px))
             if not (0 <= row < h and 0 <= col < w) or not mask[row, col]:
-                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): starts off the garment")
+                self._refuse(step, action, "starts off the garment")
                 continue
             try:
                 yield action, self.mapper.to_command(action, self.config.press_force_n)
             except CalibrationError as exc:
-                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): {exc}")
+                self._refuse(step, action, str(exc))
 
     def _execute(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> tuple | None:
         """Pull with the first candidate the arm accepts; refusals are logged."""
@@ -104,7 +109,7 @@ class TrialRunner:
             try:
                 result = self.arm.pull(command)
             except SafetyError as exc:
-                log.note(step, f"refused ({action.x_px:.0f}, {action.y_px:.0f}): {exc}")
+                self._refuse(step, action, str(exc))
                 continue
             log.pull(step, result)
             return action, command, result
@@ -116,6 +121,7 @@ class TrialRunner:
         trial_id = uuid.uuid4().hex[:12]
         record = TrialRecordWriter(self.folder)
         log = TrialLogger(self.folder / RECORDING_NAME, trial_id)
+        self._record, self._log = record, log
         record.write(
             "start", trial_id=trial_id, policy=self.policy.name, camera=self.camera.serial, arm=self.arm.identity,
             dry_run=self.config.dry_run, flat_area_m2=self.flat_area_m2, time=time.time(), **self.metadata,
