@@ -45,13 +45,13 @@ def _drop_from_height(cell: SimCell, rng: np.random.Generator) -> None:
     # High enough that the garment hangs clear of the table (its longest
     # extent), plus a random margin as in the peers' 0.5-1.6 m lifts.
     span = max(cell.outline.extent_m)
-    lift = span * rng.uniform(0.4, 0.8) + 0.05
+    lift = span * rng.uniform(0.5, 1.0) + 0.05
     cell.grasp(vertex)
     cell.move_grasp(start + np.array([0.0, 0.0, lift]), speed_m_s=1.0)
     # Move sideways while lowering part way, laying some of the garment
     # out on the table before the drop, as a hand would.
     angle = rng.uniform(0, 2 * np.pi)
-    reach = rng.uniform(0.1, 0.35)
+    reach = rng.uniform(0.05, 0.3)
     side = start + np.array([reach * np.cos(angle), reach * np.sin(angle), lift * rng.uniform(0.5, 1.0)])
     cell.move_grasp(side, speed_m_s=0.5)
     cell.release()

@@ -226,6 +226,26 @@ def camera_record(
     typer.echo(f"recorded {n} framesets to {out}")
 
 
+@camera_app.command("background")
+def camera_background(
+    out: Annotated[Path, typer.Option(help="Where to save the empty-table model (.npz).")],
+    serial: Annotated[Optional[str], typer.Option(help="Device serial (default: the only one).")] = None,
+    frames: Annotated[int, typer.Option(help="Frames to average (depth holes are ignored).")] = 15,
+) -> None:
+    """Capture the empty table once, for garment segmentation on the real cell."""
+    from drivers.realsense import RealSenseCamera, RealSenseConfig
+    from trials.segmentation import Background
+
+    with RealSenseCamera(RealSenseConfig(serial=serial)) as camera:
+        shots = [camera.capture() for _ in range(max(1, frames))]
+    rgb = np.median(np.stack([f.rgb for f in shots]), axis=0).astype(np.uint8)
+    depths = np.stack([f.depth_m for f in shots])
+    depths[depths == 0] = np.nan
+    depth = np.nan_to_num(np.nanmedian(depths, axis=0), nan=0.0).astype(np.float32)
+    Background(rgb, depth).save(out)
+    typer.echo(f"saved the empty-table background of {camera.serial} to {out}")
+
+
 @camera_app.command("reset")
 def camera_reset(serial: Annotated[str, typer.Option(help="Serial of the one device to reset.")]) -> None:
     """Hardware-reset one RealSense (never every camera on the bus)."""

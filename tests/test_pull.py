@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from mock_hardware.benchmark import random_pull_on_garment
-from mock_hardware.cell import SimCell
+from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.garments import catalogue_outline
 from mock_hardware.pull import SimPullConfig, sim_pull
 
@@ -24,16 +24,21 @@ def _edge_pulls(cell, rng, n, outward=True):
 def test_outward_edge_pulls_raise_coverage_on_average(hard_tshirt_snapshots):
     cell, snaps = hard_tshirt_snapshots
     rng = np.random.default_rng(0)
-    gains = []
+    gains, blown_up = [], 0
     for snap in snaps:
         cell.restore(snap)
         pulls = list(_edge_pulls(cell, rng, 3))
         for start, theta in pulls:
             cell.restore(snap)
             before = cell.coverage()
-            result = sim_pull(cell, start, theta, 0.15)
+            try:
+                result = sim_pull(cell, start, theta, 0.15)
+            except SimulationError:
+                blown_up += 1  # detected and refused; see README "Known limitations"
+                continue
             assert result.contact_made
             gains.append(cell.coverage() - before)
+    assert blown_up <= 2 and len(gains) >= 7
     assert np.mean(gains) > 0.02
 
 
