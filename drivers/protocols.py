@@ -52,3 +52,20 @@ class Arm(Protocol):
     def move_clear(self) -> None:
         """Move to a pose that keeps the arm out of the camera's view."""
         ...
+
+
+class ConnectedInWith:
+    """``with driver:`` connects on entry and disconnects on exit."""
+
+    def connect(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def disconnect(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.protocols import ConnectedInWith
 from drivers.errors import CameraError
 from drivers.types import CameraIntrinsics, Frame
 
@@ -68,7 +69,7 @@ def hardware_reset(serial: str) -> None:
     raise CameraError(f"no RealSense with serial {serial} is connected; `robot-app camera list` shows what is")
 
 
-class RealSenseCamera:
+class RealSenseCamera(ConnectedInWith):
     def __init__(self, config: RealSenseConfig = RealSenseConfig(), sleep=time.sleep) -> None:
         self.config = config
         self.serial = config.serial or ""
@@ -151,13 +152,6 @@ class RealSenseCamera:
                 self._pipeline.stop()
             finally:
                 self._pipeline = None
-
-    def __enter__(self) -> "RealSenseCamera":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     # --- frames -----------------------------------------------------------------------
     @property

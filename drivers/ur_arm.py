@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.protocols import ConnectedInWith
 from drivers.errors import ArmError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.types import PullCommand, PullResult
@@ -93,7 +94,7 @@ SAFETY_MODES = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 
                 6: "system emergency stop", 7: "robot emergency stop", 8: "violation", 9: "fault"}
 
 
-class URArm:
+class URArm(ConnectedInWith):
     def __init__(self, config: URConfig = URConfig(), interfaces: Callable[[str], tuple[Any, Any]] = _default_interfaces,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         self.config = config
@@ -139,13 +140,6 @@ class URArm:
                 if self.receive is not None:
                     self.receive.disconnect()
                 self.control = self.receive = None
-
-    def __enter__(self) -> "URArm":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     # --- state -----------------------------------------------------------------------
     def tcp_pose(self) -> np.ndarray:

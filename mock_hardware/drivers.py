@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drivers.protocols import ConnectedInWith
 from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
 from mock_hardware.cell import SimCell, SimulationError
@@ -11,7 +12,7 @@ from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
 
 
-class MockCamera:
+class MockCamera(ConnectedInWith):
     """The cell's overhead camera. The robot base frame is the world frame."""
 
     serial = "sim"
@@ -28,13 +29,6 @@ class MockCamera:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-    def __enter__(self) -> "MockCamera":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -62,7 +56,7 @@ class MockCamera:
         return self._renderer.garment_mask()
 
 
-class MockArm:
+class MockArm(ConnectedInWith):
     """The simulated tip, executing pulls with the simulated force control."""
 
     identity = "sim"
@@ -80,13 +74,6 @@ class MockArm:
 
     def disconnect(self) -> None:
         self.cell.park_tip()
-
-    def __enter__(self) -> "MockArm":
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
 
     def tcp_pose(self) -> np.ndarray:
         T = np.eye(4)
