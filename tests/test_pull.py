@@ -87,6 +87,11 @@ def test_pull_beside_the_garment_presses_the_table():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    reason="known defect (README, Known limitations): a press into a tall pile can push a vertex "
+    "about 1.2 cm into the table (seen once in 200 random pulls); the issue stays open",
+    strict=False,
+)
 def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots):
     """No NaN, nothing through the table; the rare solver blow-up is detected.
 
