@@ -347,7 +347,8 @@ def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="Which cell: 'sim' (MuJoCo, default) or 'real'.")] = "sim",
-    policy: Annotated[str, typer.Option(help="heuristic or random.")] = "heuristic",
+    policy: Annotated[str, typer.Option(help="heuristic, random, or action_field (needs a trained checkpoint).")] = "heuristic",
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the action-field policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
     seed: SeedOpt = 0,
@@ -374,7 +375,7 @@ def run_trial(
     stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
     setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm)
-    runner = sim_trial_runner(setup, make_policy(policy, seed), folder, TrialConfig(press_force, dry_run=dry_run, stop=stop), typer.echo)
+    runner = sim_trial_runner(setup, make_policy(policy, seed, checkpoint), folder, TrialConfig(press_force, dry_run=dry_run, stop=stop), typer.echo)
     typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
     result = runner.run()
     typer.echo(f"stopped: {result.stop_reason}")

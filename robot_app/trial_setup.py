@@ -12,16 +12,20 @@ from policies.base import Policy
 from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
-POLICIES = ("heuristic", "random")
+POLICIES = ("heuristic", "random", "action_field")
 
 
-def make_policy(name: str, seed: int = 0) -> Policy:
+def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
     from policies.heuristic import HeuristicPolicy, RandomPolicy
 
     if name == "heuristic":
         return HeuristicPolicy()
     if name == "random":
         return RandomPolicy(seed)
+    if name == "action_field":
+        from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+
+        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT)
     raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
 
 

@@ -53,3 +53,9 @@ def test_bad_garment_file_is_a_clear_error_not_a_traceback(tmp_path):
     assert result.returncode == 2
     assert "not a simple closed polygon" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_action_field_policy_without_a_checkpoint_says_how_to_get_one(tmp_path):
+    result = run_cli("run-trial", "--policy", "action_field", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "t"))
+    assert result.returncode == 2
+    assert "does not exist" in result.stderr and "robot-app train" in result.stderr
