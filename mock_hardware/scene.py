@@ -90,18 +90,12 @@ def _fmt(values: np.ndarray | tuple | list) -> str:
 def _texture_xml(appearance: Appearance) -> tuple[str, str]:
     if appearance.garment_pattern == "none":
         return "", ""
-    builtin = "checker" if appearance.garment_pattern == "checker" else "gradient"
-    if appearance.garment_pattern == "stripes":
-        # A 2-row checker stretched in one direction reads as stripes.
-        tex = (
-            f'<texture name="garment_tex" type="2d" builtin="checker" width="64" height="2" '
-            f'rgb1="{_fmt(appearance.garment_rgb)}" rgb2="{_fmt(appearance.pattern_rgb)}"/>'
-        )
-    else:
-        tex = (
-            f'<texture name="garment_tex" type="2d" builtin="{builtin}" width="64" height="64" '
-            f'rgb1="{_fmt(appearance.garment_rgb)}" rgb2="{_fmt(appearance.pattern_rgb)}"/>'
-        )
+    # A checker 2 texels high and 64 wide, stretched over the garment, reads as stripes.
+    height = 2 if appearance.garment_pattern == "stripes" else 64
+    tex = (
+        f'<texture name="garment_tex" type="2d" builtin="checker" width="64" height="{height}" '
+        f'rgb1="{_fmt(appearance.garment_rgb)}" rgb2="{_fmt(appearance.pattern_rgb)}"/>'
+    )
     mat = '<material name="garment_mat" texture="garment_tex" texrepeat="1 1" specular="0.05"/>'
     return tex, mat
 
