@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 
@@ -56,11 +54,12 @@ def test_unreachable_pose_is_reported():
         k.check_reachable({"press": far})
 
 
-def test_reachability_of_one_pull_is_fast_enough_to_check_every_action():
-    # A figure, not a timing assertion: the bench prints it; here only sanity.
+def test_reachability_of_a_pull_gives_a_joint_solution_per_pose():
+    # Its speed is a benchmark figure (`robot-app bench kinematics`), not asserted here.
     k = URKinematics("ur10e", pose_to_matrix([0, 0, 0.12, 0, 0, 0]))
     poses = {n: pose_to_matrix([x, -0.6, z, np.pi, 0, 0]) for n, x, z in
              (("approach", 0.1, 0.08), ("press", 0.1, 0.0), ("slide end", 0.25, 0.0), ("lift", 0.25, 0.08))}
-    t = time.perf_counter()
     solutions = k.check_reachable(poses)
-    assert len(solutions) == 4 and time.perf_counter() - t < 30
+    assert len(solutions) == 4
+    for q, T in zip(solutions, poses.values()):
+        assert pose_error(k.fk(q), T)[0] < 1e-4
