@@ -88,7 +88,7 @@ class TrialRunner:
         self._log.note(step, text)
         self._record.write("refusal", step=step, text=text)
 
-    def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> Iterator[tuple[PullAction, PullCommand]]:
+    def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int) -> Iterator[tuple[PullAction, PullCommand]]:
         """Candidates, best first, that start on the garment and map onto the table."""
         h, w = mask.shape
         for action in decision.candidates or [decision.action]:
@@ -103,7 +103,7 @@ class TrialRunner:
 
     def _execute(self, decision: PolicyDecision, mask: np.ndarray, step: int, log: TrialLogger) -> tuple | None:
         """Pull with the first candidate the arm accepts; refusals are logged."""
-        for action, command in self._executable(decision, mask, step, log):
+        for action, command in self._executable(decision, mask, step):
             if self.config.dry_run:
                 return action, command, None
             try:
