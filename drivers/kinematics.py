@@ -147,6 +147,8 @@ class URKinematics:
             np.array([aim, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0]),
             np.array([aim, -np.pi / 3, np.pi / 3, -np.pi / 2, -np.pi / 2, 0.0]),
             np.array([aim, -2 * np.pi / 3, 2 * np.pi / 3, -np.pi / 2, -np.pi / 2, 0.0]),
+            # Elbow folded: low targets close to the base.
+            np.array([aim, -2.0, 2.5, -2.0, -np.pi / 2, 0.0]),
         ]
 
     def ik(self, T_base_tcp: np.ndarray, q_seed: np.ndarray | None = None, iterations: int = 200) -> IKResult:

@@ -173,6 +173,32 @@ class URArm(ConnectedInWith):
     def move_clear(self) -> None:
         self._checked(self.control.moveL, list(self.config.clear_pose), self.config.move_speed_m_s, self.config.move_accel_m_s2)
 
+    # --- calibration motions ----------------------------------------------------------
+    def reachable(self, T_base_tcp: np.ndarray) -> bool:
+        """Inside the workspace box and within the arm's inverse kinematics."""
+        T = np.asarray(T_base_tcp, dtype=float)
+        return self.config.workspace.contains(T[:3, 3]) and self.kinematics.ik(T, self.joint_positions()).reached()
+
+    def move_to(self, T_base_tcp: np.ndarray, speed_m_s: float = 0.05) -> None:
+        """A slow linear move to a full TCP pose (calibration); refused outside the workspace or reach."""
+        T = np.asarray(T_base_tcp, dtype=float)
+        if not self.reachable(T):
+            raise SafetyError(
+                f"the pose at ({T[0, 3]:.3f}, {T[1, 3]:.3f}, {T[2, 3]:.3f}) m is outside the workspace or out of reach"
+            )
+        import cv2
+
+        rv = cv2.Rodrigues(T[:3, :3])[0].ravel()
+        pose = [*map(float, T[:3, 3]), *map(float, rv)]
+        self._checked(self.control.moveL, pose, min(speed_m_s, self.config.move_speed_m_s), self.config.move_accel_m_s2)
+
+    def freedrive(self, on: bool) -> None:
+        """Hand-guiding (teach mode) on or off."""
+        if on:
+            self._checked(self.control.teachMode)
+        else:
+            self._checked(self.control.endTeachMode)
+
     def _checked(self, motion: Callable, *args: Any) -> Any:
         try:
             ok = motion(*args)

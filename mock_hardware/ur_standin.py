@@ -62,6 +62,7 @@ class SimRTDE:
         self.protective_stop = False
         self.emergency_stop = False
         self.force_mode_active = False
+        self.teach_mode = False
         self.tcp_offset = [0.0] * 6
         self.watchdog_hz = 0.0
         self.calls = 0
@@ -208,6 +209,16 @@ class SimRTDE:
             return False
         tcp_world = self._world_from_pose(pose)
         self._move_to(tcp_world + np.array([0.0, 0.0, self.cell.physics.tip_radius_m]), speed)
+        return True
+
+    def teachMode(self) -> bool:
+        self._call("teachMode")
+        self.teach_mode = True
+        return True
+
+    def endTeachMode(self) -> bool:
+        self._call("endTeachMode")
+        self.teach_mode = False
         return True
 
     def moveUntilContact(self, xd: list[float], direction: list[float] | None = None, acceleration: float = 1.2) -> bool:

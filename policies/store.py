@@ -150,9 +150,12 @@ class DataStore:
         for name in _SCENE_FIELDS:
             self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
         self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
-        for name, (_, dtype) in _SAMPLE_FIELDS.items():
+        for name, (tail, dtype) in _SAMPLE_FIELDS.items():
             if name != "scene":
-                self.group[f"samples/{name}"].append(np.asarray(scene.samples[name], dtype=dtype))
+                # reshape: a scene whose pulls were all skipped has no rows,
+                # and np.asarray([]) would lose the trailing dimensions.
+                values = np.asarray(scene.samples[name], dtype=dtype).reshape(n, *tail)
+                self.group[f"samples/{name}"].append(values)
         # Commit last: a crash before this line leaves rows that the next
         # open truncates.
         self.group.attrs["committed"] = {"scenes": index + 1, "samples": committed["samples"] + n}

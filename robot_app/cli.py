@@ -23,6 +23,15 @@ data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is
 app.add_typer(bench_app, name="bench")
 app.add_typer(data_app, name="data")
 
+
+def _add_calibrate() -> None:
+    from robot_app.calibrate_cli import calibrate_app
+
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+_add_calibrate()
+
 GarmentOpt = Annotated[str, typer.Option(help="Catalogue category: tshirt, long_sleeve, pants, skirt, dress, jumpsuit, towel.")]
 GarmentFileOpt = Annotated[
     Optional[Path], typer.Option(help='Your own outline: JSON {"name": ..., "polygon_m": [[x, y], ...]} in metres.')

@@ -59,3 +59,21 @@ def test_action_field_policy_without_a_checkpoint_says_how_to_get_one(tmp_path):
     result = run_cli("run-trial", "--policy", "action_field", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "t"))
     assert result.returncode == 2
     assert "does not exist" in result.stderr and "robot-app train" in result.stderr
+
+
+def test_calibrate_board_then_hand_eye_and_verify_on_the_simulated_cell(tmp_path):
+    board = run_cli("calibrate", "board", "--out", str(tmp_path / "board.pdf"), "--squares-x", "6", "--squares-y", "5")
+    assert board.returncode == 0, board.stderr
+    cal = tmp_path / "cal.json"
+    solved = run_cli("calibrate", "hand-eye", "--auto", "--yes", "--poses", "8", "--board", str(tmp_path / "board.json"),
+                     "--out", str(cal), "--views", str(tmp_path / "views"))
+    assert solved.returncode == 0, solved.stderr
+    off_mm = float(solved.stdout.split("off the scene's truth by")[1].split()[0])
+    assert off_mm < 2.0
+    assert (tmp_path / "views" / "calibration.rrd").stat().st_size > 0
+    verified = run_cli("calibrate", "verify", "--calibration", str(cal))
+    assert verified.returncode == 0, verified.stderr
+    assert float(verified.stdout.split("mean")[-1].split()[0]) < 1.0
+    cal.write_text("{")
+    broken = run_cli("calibrate", "verify", "--calibration", str(cal))
+    assert broken.returncode == 2 and "corrupt" in broken.stderr

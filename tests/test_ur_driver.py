@@ -102,3 +102,22 @@ def test_connect_errors_say_what_to_do(hard_tshirt_snapshots):
     idle.program_running = False
     with pytest.raises(ArmError, match="Remote Control"):
         URArm(standin_config(), standin_interfaces(idle)).connect()
+
+
+def test_calibration_moves_refuse_unreachable_poses_and_freedrive_uses_teach_mode(hard_tshirt_snapshots):
+    cell, snaps = hard_tshirt_snapshots
+    cell.restore(snaps[0])
+    arm, standin = _arm(cell)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0.1, -0.6, 0.35]
+    arm.move_to(T, speed_m_s=0.05)
+    np.testing.assert_allclose(arm.tcp_pose()[:3, 3], T[:3, 3], atol=0.003)
+    outside = T.copy()
+    outside[2, 3] = 0.9  # above the workspace box
+    with pytest.raises(SafetyError, match="outside the workspace or out of reach"):
+        arm.move_to(outside)
+    arm.freedrive(True)
+    assert standin.teach_mode
+    arm.freedrive(False)
+    assert not standin.teach_mode
