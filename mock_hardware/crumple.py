@@ -16,6 +16,12 @@ from mock_hardware.cell import SimCell
 
 DIFFICULTIES = ("hard", "easy", "flat")
 
+# A drop that balls the garment tighter than this is dropped again: such a
+# pile (1000+ self-contacts) never comes to rest in the contact solver and
+# creeps across the table by itself; the peers' hard states lie above it.
+MIN_HARD_COVERAGE = 0.25
+HARD_ATTEMPTS = 3
+
 
 class Difficulty(str, Enum):
     hard = "hard"
@@ -25,14 +31,18 @@ class Difficulty(str, Enum):
 
 def crumple(cell: SimCell, difficulty: str, seed: int) -> None:
     """Put the cell's garment into a seeded crumpled state (deterministic)."""
-    rng = np.random.default_rng(seed)
-    cell.reset()
-    if difficulty == "hard":
-        _drop_from_height(cell, rng)
-    elif difficulty == "easy":
-        _small_displacements(cell, rng)
-    elif difficulty != "flat":
+    if difficulty not in DIFFICULTIES:
         raise ValueError(f"unknown difficulty {difficulty!r}; choose one of {', '.join(DIFFICULTIES)}")
+    rng = np.random.default_rng(seed)
+    for _ in range(HARD_ATTEMPTS if difficulty == "hard" else 1):
+        cell.reset()
+        if difficulty == "hard":
+            _drop_from_height(cell, rng)
+            if cell.coverage() < MIN_HARD_COVERAGE:
+                continue  # the next attempt draws a new grasp point and lift from the same stream
+        elif difficulty == "easy":
+            _small_displacements(cell, rng)
+        break
     _place_in_view(cell, rng)
     # Settle fully: a pile still creeping outwards would credit the next
     # pull with coverage it did not make.

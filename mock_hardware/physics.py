@@ -34,7 +34,7 @@ class CellPhysics:
     # Collision half-thickness of the sheet: keeps layers apart and gives
     # stacked layers a visible height in the depth image.
     flex_radius_m: float = 0.003
-    elastic_damping: float = 1.0e-3
+    elastic_damping: float = 1.0e-2
     # Which elastic terms the flex computes ("both", "bend", "stretch").
     # Bending of a thin knit is negligible at this scale while it doubles
     # the cost of a step (4.7 vs 6.7+ ms on 400 vertices), so stretch only.

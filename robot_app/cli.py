@@ -32,6 +32,15 @@ def _add_calibrate() -> None:
 
 _add_calibrate()
 
+
+def _add_eval() -> None:
+    from robot_app.eval_cli import eval_cmd
+
+    app.command("eval")(eval_cmd)
+
+
+_add_eval()
+
 GarmentOpt = Annotated[str, typer.Option(help="Catalogue category: tshirt, long_sleeve, pants, skirt, dress, jumpsuit, towel.")]
 GarmentFileOpt = Annotated[
     Optional[Path], typer.Option(help='Your own outline: JSON {"name": ..., "polygon_m": [[x, y], ...]} in metres.')
@@ -255,6 +264,43 @@ def camera_background(
     typer.echo(f"saved the empty-table background of {camera.serial} to {out}")
 
 
+@camera_app.command("flat-area")
+def camera_flat_area(
+    background: Annotated[Optional[Path], typer.Option(help="Empty-table model from `camera background` (real camera).")] = None,
+    serial: Annotated[Optional[str], typer.Option(help="Device serial (default: the only one).")] = None,
+    from_sim: Annotated[bool, typer.Option(help="Measure a flat garment on the simulated cell instead.")] = False,
+    garment: GarmentOpt = "tshirt",
+    seed: SeedOpt = 0,
+) -> None:
+    """Measure the flat garment's area (m^2) from one capture, for `run-trial --flat-area-m2`."""
+    from trials.coverage import mask_area_m2
+    from trials.segmentation import Background, segment
+
+    if from_sim:
+        from mock_hardware.drivers import MockCamera
+        from robot_app.sim_setup import make_sim_cell
+
+        cell = make_sim_cell(garment, None, "flat", seed)
+        with MockCamera(cell) as camera:
+            model = Background.from_frame(camera.capture_background())
+            frame = camera.capture()
+        truth = f" (the simulated garment's own: {cell.flat_area_m2:.4f} m^2)"
+    else:
+        from drivers.realsense import RealSenseCamera, RealSenseConfig
+
+        if background is None:
+            raise RobotAppError("pass --background (capture it once with `robot-app camera background`)")
+        model = Background.load(background)
+        with RealSenseCamera(RealSenseConfig(serial=serial)) as camera:
+            frame = camera.capture()
+        truth = ""
+    seg = segment(frame, model)
+    area = mask_area_m2(seg.mask, frame.depth_m, frame.intrinsics)
+    if seg.touches_border:
+        typer.echo("warning: the garment touches the image border; the area is too small")
+    typer.echo(f"flat area {area:.4f} m^2{truth}")
+
+
 @camera_app.command("reset")
 def camera_reset(serial: Annotated[str, typer.Option(help="Serial of the one device to reset.")]) -> None:
     """Hardware-reset one RealSense (never every camera on the bus)."""
@@ -355,7 +401,7 @@ def train_cmd(
 def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
-    cell: Annotated[str, typer.Option(help="Which cell: 'sim' (MuJoCo, default) or 'real'.")] = "sim",
+    cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
     policy: Annotated[str, typer.Option(help="heuristic, random, or action_field (needs a trained checkpoint).")] = "heuristic",
     checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the action-field policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
@@ -367,6 +413,7 @@ def run_trial(
     plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).")] = 3,
     target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
     press_force: Annotated[float, typer.Option(help="Press force of each pull, newtons.")] = 3.0,
+    flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>).")] = None,
     dry_run: Annotated[bool, typer.Option(help="Plan and log every action without moving.")] = False,
     random_appearance: Annotated[bool, typer.Option(help="Simulated cell: colours and light from the seed.")] = False,
@@ -376,16 +423,25 @@ def run_trial(
     from trials.runner import TrialConfig
     from trials.stopping import StopRule
 
-    if cell != "sim":
-        raise RobotAppError(
-            f"cell {cell!r} is not available yet: the RealSense and UR drivers are not built in this version; "
-            "use --cell sim"
-        )
+    if flat_area_m2 is not None and not 0.01 <= flat_area_m2 <= 4.0:
+        raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
     stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
-    setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm)
-    runner = sim_trial_runner(setup, make_policy(policy, seed, checkpoint), folder, TrialConfig(press_force, dry_run=dry_run, stop=stop), typer.echo)
-    typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
+    config = TrialConfig(press_force, dry_run=dry_run, stop=stop)
+    chosen = make_policy(policy, seed, checkpoint)
+    if cell == "sim":
+        setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2)
+        runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)
+        typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
+    else:
+        from robot_app.cell_config import RealCellConfig, real_trial_runner
+        from robot_app.sim_setup import garment_outline
+        from mock_hardware.scene import SimCameraConfig
+
+        cell_file = Path("cell.toml") if cell == "real" else Path(cell)
+        area = flat_area_m2 if flat_area_m2 is not None else garment_outline(garment, garment_file, None, SimCameraConfig()).area_m2
+        runner = real_trial_runner(RealCellConfig.load(cell_file), chosen, folder, config, area, typer.echo)
+        typer.echo(f"trial on the real cell ({cell_file}): flat area {area:.3f} m^2, policy {policy}")
     result = runner.run()
     typer.echo(f"stopped: {result.stop_reason}")
     typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")

@@ -38,6 +38,8 @@ class SimTrialSetup:
     vertices: int = 400
     random_appearance: bool = False
     arm: str = "sim"  # "sim": the cell's own tip; "ur-sim": the UR driver through the RTDE stand-in
+    # The flat area coverage divides by; None: the simulated garment's own.
+    flat_area_m2: float | None = None
 
 
 def default_trial_folder(root: Path, label: str, seed: int) -> Path:
@@ -45,10 +47,16 @@ def default_trial_folder(root: Path, label: str, seed: int) -> Path:
 
 
 def sim_trial_runner(setup: SimTrialSetup, policy: Policy, folder: Path, config: TrialConfig, echo=print) -> TrialRunner:
-    from mock_hardware.drivers import MockArm, MockCamera
     from robot_app.sim_setup import make_sim_cell
 
     cell = make_sim_cell(setup.garment, setup.garment_file, setup.difficulty, setup.seed, setup.vertices, setup.random_appearance)
+    return runner_on_cell(cell, setup, policy, folder, config, echo)
+
+
+def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, config: TrialConfig, echo=print) -> TrialRunner:
+    """A trial on a cell already in its start state (evaluation restores one state for every policy)."""
+    from mock_hardware.drivers import MockArm, MockCamera
+
     camera = MockCamera(cell)
     camera.connect()
     background = Background.from_frame(camera.capture_background())
@@ -72,6 +80,6 @@ def sim_trial_runner(setup: SimTrialSetup, policy: Policy, folder: Path, config:
         "difficulty": setup.difficulty, "seed": setup.seed, "vertices": len(cell.vertices), "arm_driver": setup.arm,
     }
     return TrialRunner(
-        camera, arm, policy, lambda frame: segment(frame, background), mapper, cell.flat_area_m2, folder,
+        camera, arm, policy, lambda frame: segment(frame, background), mapper, setup.flat_area_m2 or cell.flat_area_m2, folder,
         config, metadata, truth_coverage=cell.coverage, echo=echo,
     )

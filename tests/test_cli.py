@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,3 +78,17 @@ def test_calibrate_board_then_hand_eye_and_verify_on_the_simulated_cell(tmp_path
     cal.write_text("{")
     broken = run_cli("calibrate", "verify", "--calibration", str(cal))
     assert broken.returncode == 2 and "corrupt" in broken.stderr
+
+
+def test_run_trial_on_a_missing_cell_config_fails_clearly(tmp_path):
+    result = run_cli("run-trial", "--cell", str(tmp_path / "cell.toml"))
+    assert result.returncode == 2
+    assert "cell config" in result.stderr and "not found" in result.stderr
+
+
+def test_flat_area_measured_on_the_simulated_cell_matches_the_garment(tmp_path):
+    result = run_cli("camera", "flat-area", "--from-sim", "--garment", "towel")
+    assert result.returncode == 0, result.stderr
+    measured = float(result.stdout.split("flat area")[1].split()[0])
+    truth = float(result.stdout.split("own:")[1].split()[0])
+    assert measured == pytest.approx(truth, rel=0.02)

@@ -124,3 +124,19 @@ class TrialLogger:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+
+
+class NullLogger:
+    """TrialLogger's interface, logging nothing (runs without a Rerun recording)."""
+
+    def observation(self, *args: object) -> None: ...
+
+    def decision(self, *args: object) -> None: ...
+
+    def pull(self, *args: object) -> None: ...
+
+    def note(self, *args: object) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...

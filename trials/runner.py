@@ -21,7 +21,7 @@ from drivers.types import Frame, PullAction, PullCommand
 from policies.base import Policy, PolicyDecision
 from trials.coverage import mask_coverage
 from trials.record import RECORDING_NAME, TrialRecordWriter
-from trials.rerun_log import TrialLogger
+from trials.rerun_log import NullLogger, TrialLogger
 from trials.segmentation import Segmentation, SegmentationError
 from trials.stopping import StopRule
 
@@ -34,6 +34,9 @@ class TrialConfig:
     candidates: int = 20
     dry_run: bool = False
     stop: StopRule = StopRule()
+    # The Rerun recording (images of every step, ~2 MB each); evaluation runs
+    # of hundreds of trials keep only the JSON record.
+    rerun: bool = True
 
 
 @dataclass
@@ -120,7 +123,7 @@ class TrialRunner:
         self.folder.mkdir(parents=True, exist_ok=True)
         trial_id = uuid.uuid4().hex[:12]
         record = TrialRecordWriter(self.folder)
-        log = TrialLogger(self.folder / RECORDING_NAME, trial_id)
+        log = TrialLogger(self.folder / RECORDING_NAME, trial_id) if self.config.rerun else NullLogger()
         self._record, self._log = record, log
         record.write(
             "start", trial_id=trial_id, policy=self.policy.name, camera=self.camera.serial, arm=self.arm.identity,

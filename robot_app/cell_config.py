@@ -1,0 +1,110 @@
+"""The real cell from a TOML file: camera, arm, calibration, background.
+
+    [camera]                      # drivers.realsense.RealSenseConfig fields
+    serial = "123456789012"       # or playback_file = "recording.db3"
+    [arm]                         # drivers.ur_arm.URConfig fields
+    ip = "192.168.1.10"
+    model = "ur5e"
+    press_force_n = 5.0
+    workspace_lo = [-0.45, -0.75, -0.01]
+    workspace_hi = [0.45, -0.2, 0.40]
+    [calibration]
+    file = "calibration.json"     # from `robot-app calibrate hand-eye`
+    [segmentation]
+    background = "background.npz" # from `robot-app camera background`
+
+Relative paths are relative to the TOML file.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from drivers.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class RealCellConfig:
+    path: Path
+    camera: dict
+    arm: dict
+    calibration_file: Path
+    background_file: Path
+
+    @classmethod
+    def load(cls, path: Path) -> "RealCellConfig":
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"cell config {path} not found; write one (see `robot-app run-trial --help`)") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"cell config {path} is not valid TOML: {exc}") from None
+        for section in ("camera", "arm", "calibration", "segmentation"):
+            if section not in data:
+                raise ConfigError(f"cell config {path} has no [{section}] section")
+        base = path.parent
+        try:
+            calibration = base / data["calibration"]["file"]
+            background = base / data["segmentation"]["background"]
+        except KeyError as exc:
+            raise ConfigError(f"cell config {path} lacks {exc}: [calibration] file and [segmentation] background") from None
+        return cls(path, dict(data["camera"]), dict(data["arm"]), calibration, background)
+
+    def camera_config(self):
+        from drivers.realsense import RealSenseConfig
+
+        values = dict(self.camera)
+        if "playback_file" in values:
+            values["playback_file"] = self.path.parent / values["playback_file"]
+        return _build(RealSenseConfig, values, "[camera]", self.path)
+
+    def arm_config(self):
+        from drivers.ur_arm import URConfig, Workspace
+
+        values = dict(self.arm)
+        lo, hi = values.pop("workspace_lo", None), values.pop("workspace_hi", None)
+        if (lo is None) != (hi is None):
+            raise ConfigError(f"{self.path}: give both workspace_lo and workspace_hi, or neither")
+        if lo is not None:
+            values["workspace"] = Workspace(tuple(lo), tuple(hi))
+        for key in ("tcp_offset", "clear_pose"):
+            if key in values:
+                values[key] = tuple(values[key])
+        return _build(URConfig, values, "[arm]", self.path)
+
+
+def _build(kind, values: dict, section: str, path: Path):
+    known = {f.name for f in fields(kind)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"{path} {section}: unknown keys {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    return kind(**values)
+
+
+def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_area_m2: float, echo=print):
+    """Connect the real camera and arm, check the calibration belongs to them, and wire a trial."""
+    from calibration.calibration_file import CellCalibration
+    from drivers.realsense import RealSenseCamera
+    from drivers.ur_arm import URArm
+    from trials.runner import TrialRunner
+    from trials.segmentation import Background, segment
+
+    background = Background.load(cell.background_file)
+    camera = RealSenseCamera(cell.camera_config())
+    arm = URArm(cell.arm_config())
+    camera.connect()
+    try:
+        arm.connect()
+        calibration = CellCalibration.load(cell.calibration_file, camera_serial=camera.serial, robot_identity=arm.identity)
+    except Exception:
+        camera.disconnect()
+        raise
+    if calibration.mode != "eye_to_hand":
+        raise ConfigError("run-trial needs the camera fixed above the table (an eye-to-hand calibration)")
+    metadata = {"cell": "real", "config": str(cell.path), "calibration": str(cell.calibration_file),
+                "calibrated_utc": calibration.created_utc}
+    return TrialRunner(camera, arm, policy, lambda frame: segment(frame, background), calibration.mapper(),
+                       flat_area_m2, folder, config, metadata, echo=echo)

@@ -1,0 +1,61 @@
+"""``robot-app eval``: policies side by side on the same seeded scenes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from drivers.errors import ConfigError
+
+
+def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in allowed]
+    if bad or not names:
+        raise ConfigError(f"unknown {what} {', '.join(bad) or '(none)'}; choose from {', '.join(allowed)}")
+    return names
+
+
+def eval_cmd(
+    out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("eval/default"),
+    policies: Annotated[str, typer.Option(help="Comma-separated: action_field, heuristic, random.")] = "action_field,heuristic,random",
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories.")] = "long_sleeve,tshirt",
+    difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
+    scenes: Annotated[int, typer.Option(help="Scenes per category and difficulty.")] = 30,
+    first_seed: Annotated[int, typer.Option(help="First scene seed (evaluation seeds start at 1,000,000).")] = 1_000_000,
+    max_actions: Annotated[int, typer.Option(help="Actions per trial at most.")] = 10,
+    plateau_actions: Annotated[int, typer.Option(help="Stop a trial after this many actions without gain (0: never).")] = 3,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
+) -> None:
+    """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
+    from tqdm import tqdm
+
+    from mock_hardware.garments import CATEGORIES
+    from robot_app.trial_setup import POLICIES
+    from trials.evaluation import EvalConfig, evaluate, markdown_table, summarize, write_reports
+
+    config = EvalConfig(
+        policies=_names(policies, POLICIES, "policy"),
+        categories=_names(categories, tuple(CATEGORIES), "category"),
+        difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
+        scenes=scenes, first_seed=first_seed, max_actions=max_actions, plateau_actions=plateau_actions,
+        checkpoint=str(checkpoint) if checkpoint else None, workers=workers,
+    )
+    if "action_field" in config.policies:
+        from robot_app.trial_setup import make_policy
+
+        make_policy("action_field", 0, checkpoint)  # a missing checkpoint fails here, before any scene runs
+    bar = tqdm(total=len(config.scene_jobs()), unit="scene")
+
+    def progress(done: int, total: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    rows = evaluate(out, config, progress)
+    bar.close()
+    written = write_reports(out, rows, config)
+    typer.echo(markdown_table(summarize(rows, config), config))
+    typer.echo("wrote " + ", ".join(str(p) for p in written))

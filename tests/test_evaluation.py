@@ -1,0 +1,55 @@
+"""robot-app eval: same scenes for every policy, resumable, paper-style reports."""
+
+import json
+
+import pytest
+
+from drivers.errors import ConfigError
+from trials.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, read_results, summarize, write_reports
+
+
+def test_policies_share_each_scene_and_a_rerun_resumes(tmp_path):
+    config = EvalConfig(policies=("heuristic", "random"), categories=("towel",), difficulties=("easy",), scenes=1,
+                        max_actions=2, plateau_actions=0, workers=1)
+    rows = evaluate(tmp_path, config)
+    assert sorted(r["policy"] for r in rows) == ["heuristic", "random"]
+    # Both started from the same crumpled state.
+    assert rows[0]["coverages"][0] == pytest.approx(rows[1]["coverages"][0], abs=1e-9)
+    assert all(len(r["coverages"]) == 3 and len(r["decision_ms"]) == 2 for r in rows)
+
+    # A run killed while writing its last line: that trial runs again, the other is kept.
+    path = tmp_path / RESULTS_NAME
+    lines = path.read_text().splitlines()
+    path.write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
+    again = evaluate(tmp_path, config)
+    done = [r for r in again if "coverages" in r]
+    assert sorted(r["policy"] for r in done) == ["heuristic", "random"]
+    assert json.loads(lines[0]) in done  # the finished trial was not rerun
+
+    written = write_reports(tmp_path, done, config)
+    table = (tmp_path / "results.md").read_text()
+    assert "| heuristic |" in table and "towel easy: 3 actions / final" in table
+    assert all(p.exists() and p.stat().st_size > 0 for p in written)
+
+
+def test_training_seeds_are_refused_for_evaluation():
+    with pytest.raises(ConfigError, match="evaluation seeds start at"):
+        EvalConfig(first_seed=10).scene_jobs()
+
+
+def test_summary_carries_the_last_coverage_of_a_trial_that_stopped_early():
+    assert coverage_at([0.3, 0.5], 3) == 0.5
+    rows = [
+        {"policy": "p", "category": "tshirt", "difficulty": "hard", "seed": 1, "coverages": [0.2, 0.4, 0.6, 0.8], "decision_ms": [10.0] * 3},
+        {"policy": "p", "category": "tshirt", "difficulty": "hard", "seed": 2, "coverages": [0.4, 0.6], "decision_ms": [20.0]},
+    ]
+    config = EvalConfig(policies=("p",), categories=("tshirt",), max_actions=3)
+    (s,) = summarize(rows, config)
+    assert s.after_3 == pytest.approx(0.7) and s.final == pytest.approx(0.7) and s.initial == pytest.approx(0.3)
+    assert s.decision_ms == pytest.approx(12.5)
+    assert s.curve == pytest.approx([0.3, 0.5, 0.6, 0.7])
+
+
+def test_an_unreadable_results_line_is_skipped(tmp_path):
+    (tmp_path / RESULTS_NAME).write_text('{"policy": "a"}\n{"poli')
+    assert read_results(tmp_path) == [{"policy": "a"}]

@@ -1,0 +1,274 @@
+"""Evaluation: every policy on the same seeded scenes, tables like the paper's.
+
+A scene is (category, difficulty, seed) with seeds from the evaluation
+split (never used for training). It is crumpled once and every policy
+starts from that same state. Each finished (scene, policy) trial is
+appended to ``results.jsonl`` at once, so an interrupted run keeps what it
+finished and a rerun with the same folder resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from policies.splits import EVAL_SEED_START, check_split
+
+RESULTS_NAME = "results.jsonl"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    policies: tuple[str, ...] = ("action_field", "heuristic", "random")
+    categories: tuple[str, ...] = ("long_sleeve", "tshirt")
+    difficulties: tuple[str, ...] = ("hard",)
+    scenes: int = 30
+    first_seed: int = EVAL_SEED_START
+    max_actions: int = 10
+    # 0 turns the plateau stop off: every trial makes max_actions.
+    plateau_actions: int = 3
+    plateau_epsilon: float = 0.01
+    vertices: int = 400
+    checkpoint: str | None = None
+    workers: int = 2
+
+    def scene_jobs(self) -> list[tuple[str, str, int]]:
+        seeds = range(self.first_seed, self.first_seed + self.scenes)
+        check_split(seeds, "eval")
+        return [(c, d, s) for c in self.categories for d in self.difficulties for s in seeds]
+
+
+def _key(row: dict) -> tuple:
+    return row["policy"], row["category"], row["difficulty"], row["seed"]
+
+
+def read_results(out: Path) -> list[dict]:
+    path = Path(out) / RESULTS_NAME
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # a line cut short by a kill: that trial runs again
+    return rows
+
+
+_POLICIES: dict[str, object] = {}
+
+
+def _policy(name: str, seed: int, checkpoint: str | None):
+    from robot_app.trial_setup import make_policy
+
+    if name == "random":
+        return make_policy(name, seed)  # its own stream per scene, reproducible
+    if name not in _POLICIES:
+        _POLICIES[name] = make_policy(name, seed, Path(checkpoint) if checkpoint else None)
+    return _POLICIES[name]
+
+
+def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ...], trials_dir: Path) -> list[dict]:
+    """Crumple one scene and run each policy in ``todo`` from that state."""
+    from drivers.errors import RobotAppError
+    from robot_app.sim_setup import make_sim_cell
+    from robot_app.trial_setup import SimTrialSetup, runner_on_cell
+    from trials.runner import TrialConfig
+    from trials.stopping import StopRule
+
+    category, difficulty, seed = job
+    cell = make_sim_cell(category, None, difficulty, seed, config.vertices)
+    start = cell.snapshot()
+    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices)
+    stop = StopRule(max_actions=config.max_actions, plateau_epsilon=config.plateau_epsilon,
+                    plateau_actions=config.plateau_actions, target_coverage=0.98)
+    rows = []
+    for name in todo:
+        cell.restore(start)
+        folder = trials_dir / f"{category}_{difficulty}_{seed}_{name}"
+        runner = runner_on_cell(cell, setup, _policy(name, seed, config.checkpoint), folder,
+                                TrialConfig(stop=stop, rerun=False), echo=lambda _: None)
+        row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
+        try:
+            result = runner.run()
+        except RobotAppError as exc:
+            rows.append({**row, "error": str(exc)})
+            continue
+        decision_ms = [t["policy"] for t in result.timings_ms if "policy" in t]
+        rows.append({**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
+                     "decision_ms": decision_ms})
+    return rows
+
+
+def _worker(args) -> list[dict]:
+    return run_scene(*args)
+
+
+def _init_worker() -> None:
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None] | None = None) -> list[dict]:
+    """Run what is not yet in ``out`` and return every row there."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(asdict(config), indent=2))
+    done = {_key(r) for r in read_results(out) if "coverages" in r}
+    jobs = []
+    for job in config.scene_jobs():
+        todo = tuple(p for p in config.policies if (p, *job) not in done)
+        if todo:
+            jobs.append((job, config, todo, out / "trials"))
+    total = len(config.scene_jobs())
+    finished = total - len(jobs)
+    if progress:
+        progress(finished, total)
+    path = out / RESULTS_NAME
+    if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
+        with path.open("a") as fh:
+            fh.write("\n")  # end the line a kill cut short, so the next row starts clean
+    with path.open("a") as fh:
+        for rows in _map(jobs, config.workers):
+            for row in rows:
+                fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+            finished += 1
+            if progress:
+                progress(finished, total)
+    return read_results(out)
+
+
+def _map(jobs: list, workers: int) -> Iterable[list[dict]]:
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield _worker(job)
+        return
+    # spawn: a forked child inherits the parent's EGL context and hangs.
+    with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_init_worker) as pool:
+        yield from pool.imap_unordered(_worker, jobs)
+
+
+# --- summaries -------------------------------------------------------------------------
+@dataclass
+class CellSummary:
+    policy: str
+    category: str
+    difficulty: str
+    n: int
+    initial: float
+    after_3: float
+    after_3_se: float
+    final: float
+    final_se: float
+    decision_ms: float
+    errors: int = 0
+    curve: list[float] = field(default_factory=list)  # mean coverage per step
+
+
+def coverage_at(coverages: list[float], step: int) -> float:
+    """Coverage after ``step`` actions; a trial that stopped earlier keeps its last value."""
+    return coverages[min(step, len(coverages) - 1)]
+
+
+def _mean_se(values: list[float]) -> tuple[float, float]:
+    if not values:
+        return float("nan"), float("nan")
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else 0.0
+
+
+def summarize(rows: list[dict], config: EvalConfig) -> list[CellSummary]:
+    out = []
+    for policy in config.policies:
+        for category in config.categories:
+            for difficulty in config.difficulties:
+                mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
+                ok = [r for r in mine if "coverages" in r]
+                if not mine:
+                    continue
+                a3, a3_se = _mean_se([coverage_at(r["coverages"], 3) for r in ok])
+                fin, fin_se = _mean_se([r["coverages"][-1] for r in ok])
+                init, _ = _mean_se([r["coverages"][0] for r in ok])
+                times = [t for r in ok for t in r["decision_ms"]]
+                curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
+                out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
+                                       float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
+    return out
+
+
+def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
+    """Rows: policies; columns: tasks, each 'after 3 / final' mean coverage (± s.e.), as in the paper's tables."""
+    tasks = [(c, d) for c in config.categories for d in config.difficulties]
+    by = {(s.policy, s.category, s.difficulty): s for s in summaries}
+    head = "| policy | " + " | ".join(f"{c} {d}: 3 actions / final" for c, d in tasks) + " | decision ms |"
+    lines = [head, "|" + " --- |" * (len(tasks) + 2)]
+    for policy in config.policies:
+        cells = []
+        times = []
+        for c, d in tasks:
+            s = by.get((policy, c, d))
+            if s is None or s.n == 0:
+                cells.append("—")
+                continue
+            cells.append(f"{s.after_3:.3f} ± {s.after_3_se:.3f} / {s.final:.3f} ± {s.final_se:.3f}")
+            times.append(s.decision_ms)
+        lines.append(f"| {policy} | " + " | ".join(cells) + f" | {np.nanmean(times) if times else float('nan'):.1f} |")
+    n = {s.n for s in summaries}
+    initial = ", ".join(f"{c} {d} {np.mean([s.initial for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"
+                        for c, d in tasks)
+    lines.append("")
+    lines.append(f"Scenes per cell: {', '.join(map(str, sorted(n)))}; mean initial coverage: {initial}. "
+                 f"Coverage from the runner's segmented image; ± is the standard error.")
+    return "\n".join(lines)
+
+
+def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]:
+    import csv
+
+    out = Path(out)
+    summaries = summarize(rows, config)
+    md = out / "results.md"
+    md.write_text(markdown_table(summaries, config) + "\n")
+    (out / "results.json").write_text(json.dumps([asdict(s) for s in summaries], indent=2))
+    with (out / "results.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["policy", "category", "difficulty", "n", "initial", "after_3", "after_3_se", "final", "final_se",
+                         "decision_ms", "errors"])
+        for s in summaries:
+            writer.writerow([s.policy, s.category, s.difficulty, s.n, f"{s.initial:.4f}", f"{s.after_3:.4f}",
+                             f"{s.after_3_se:.4f}", f"{s.final:.4f}", f"{s.final_se:.4f}", f"{s.decision_ms:.2f}", s.errors])
+    plot = out / "coverage_vs_step.png"
+    _plot(summaries, config, plot)
+    return [md, out / "results.csv", out / "results.json", plot]
+
+
+def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [(c, d) for c in config.categories for d in config.difficulties]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False, sharey=True)
+    for ax, (c, d) in zip(axes[0], tasks):
+        for s in summaries:
+            if (s.category, s.difficulty) == (c, d) and s.curve:
+                ax.plot(range(len(s.curve)), s.curve, marker="o", ms=3, label=f"{s.policy} (n={s.n})")
+        ax.set_title(f"{c}, {d}")
+        ax.set_xlabel("actions")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("mean coverage")
+    axes[0][-1].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
