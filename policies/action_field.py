@@ -23,22 +23,26 @@ class ActionFieldPolicy:
     name = "action_field"
 
     def __init__(self, net: ActionFieldNet, threads: int | None = None) -> None:
-        self.net = net.eval()
+        # channels-last runs the convolutions ~10 % faster on the CPU.
+        self.net = net.eval().to(memory_format=torch.channels_last)
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
         if threads is not None:
             torch.set_num_threads(threads)
 
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None) -> "ActionFieldPolicy":
-        net, _ = load_checkpoint(path)
+        net, _ = load_checkpoint(path, kind="action_field")
         return cls(net, threads)
 
-    @torch.no_grad()
-    def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
-        """The raw maps at the policy's resolution."""
+    def network_input(self, rgb: np.ndarray) -> torch.Tensor:
         small = self.spec.resize_rgb(rgb)
         x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None]
-        out = self.net(x)
+        return x.contiguous(memory_format=torch.channels_last)
+
+    @torch.inference_mode()
+    def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+        """The raw maps at the policy's resolution."""
+        out = self.net(self.network_input(rgb))
         return {k: v[0].numpy() for k, v in out.items()}
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:

@@ -13,11 +13,20 @@ from policies.network import ActionFieldNet, NetworkConfig
 CHECKPOINT_FORMAT = 1
 
 
-def save_checkpoint(path: Path, net: ActionFieldNet, extra: dict | None = None, half: bool = False, optimizer=None) -> None:
+KINDS = ("action_field", "spatial_action_map")
+
+
+def _kind_of(net) -> str:
+    return "action_field" if isinstance(net, ActionFieldNet) else "spatial_action_map"
+
+
+def save_checkpoint(path: Path, net, extra: dict | None = None, half: bool = False, optimizer=None) -> None:
+    """``net``: an ActionFieldNet or a SpatialActionMapNet (the kind is recorded)."""
     state = net.state_dict()
     if half:
         state = {k: (v.half() if v.is_floating_point() else v) for k, v in state.items()}
-    payload = {"format": CHECKPOINT_FORMAT, "network": net.config.to_dict(), "model": state, "extra": extra or {}}
+    payload = {"format": CHECKPOINT_FORMAT, "kind": _kind_of(net), "network": net.config.to_dict(), "model": state,
+               "extra": extra or {}}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
     path = Path(path)
@@ -27,8 +36,8 @@ def save_checkpoint(path: Path, net: ActionFieldNet, extra: dict | None = None, 
     tmp.replace(path)  # never leave a half-written checkpoint under the real name
 
 
-def load_checkpoint(path: Path) -> tuple[ActionFieldNet, dict]:
-    """The network (float32, eval mode) and the whole payload."""
+def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
+    """The network (float32, eval mode) and the whole payload; ``kind`` refuses the other kind."""
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"checkpoint {path} does not exist; train one with `robot-app train` or pass --checkpoint")
@@ -41,8 +50,16 @@ def load_checkpoint(path: Path) -> tuple[ActionFieldNet, dict]:
             f"checkpoint {path} is not a robot-app action-field checkpoint of format {CHECKPOINT_FORMAT}; "
             "retrain it with this version"
         )
+    found = payload.get("kind", "action_field")
+    if kind is not None and found != kind:
+        raise PolicyError(f"checkpoint {path} holds a {found} network, not a {kind} one; pass the right --checkpoint")
     try:
-        net = ActionFieldNet(NetworkConfig.from_dict(payload["network"]))
+        if found == "spatial_action_map":
+            from policies.spatial_action_map import SpatialActionMapNet
+
+            net = SpatialActionMapNet(NetworkConfig.from_dict(payload["network"]))
+        else:
+            net = ActionFieldNet(NetworkConfig.from_dict(payload["network"]))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()})
     except (TypeError, RuntimeError, KeyError) as exc:
         raise PolicyError(f"checkpoint {path} does not match this network ({str(exc)[:200]}); retrain it") from None

@@ -20,6 +20,7 @@ import torch
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import LossWeights, action_field_loss
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
+from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
 from policies.store import DataStore
 
 
@@ -39,6 +40,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     val_fraction: float = 0.1
     label: str = "coverage_delta"  # or "iou_delta" for alignment
+    # "action_field", or "spatial_action_map" for the baseline (same data, same backbone).
+    model: str = "action_field"
     # Coverage changes are a few hundredths; scaled so that SmoothL1 works
     # in its quadratic range and the scores sit on the scale of gt_b = -1.
     score_scale: float = 10.0
@@ -107,6 +110,10 @@ class TrainingData:
         }
 
 
+def _device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
 def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
     training = optimizer is not None
     net.train(training)
@@ -115,9 +122,15 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
     order = rng.permutation(idx) if training else idx
     for start in range(0, len(order), config.batch_size):
         b = data.batch(order[start : start + config.batch_size], rng if training else None, config.score_scale)
+        device = next(net.parameters()).device
+        b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
-            out = net(b["rgb"])
-            terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss)
+            if config.model == "spatial_action_map":
+                terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], StackConfig(),
+                                                config.loss.lambda_b)
+            else:
+                out = net(b["rgb"])
+                terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss)
         if training:
             optimizer.zero_grad()
             terms["total"].backward()
@@ -149,19 +162,23 @@ def train(
     history: list[dict] = []
     start_epoch = 0
     if resume and last.exists():
-        net, payload = load_checkpoint(last)
+        net, payload = load_checkpoint(last, kind=config.model)
         history = payload["extra"].get("history", [])
         start_epoch = int(payload["extra"].get("epoch", 0))
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        if "optimizer" in payload:
-            optimizer.load_state_dict(payload["optimizer"])
         progress(f"resuming from {last} after epoch {start_epoch}")
     else:
-        net = ActionFieldNet(network or NetworkConfig(width=w, height=h))
+        if config.model not in ("action_field", "spatial_action_map"):
+            raise ValueError(f"unknown model {config.model!r}; use action_field or spatial_action_map")
+        kind = ActionFieldNet if config.model == "action_field" else SpatialActionMapNet
+        net = kind(network or NetworkConfig(width=w, height=h))
         if backbone_weights is not None:
             keys = load_backbone_weights(net, backbone_weights)
             progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    net.to(_device())
+    if resume and last.exists() and "optimizer" in payload:
+        optimizer.load_state_dict(payload["optimizer"])  # after the move, so its state sits on the same device
     if (net.config.height, net.config.width) != (h, w):
         raise ValueError(f"network is {net.config.width}x{net.config.height} but the data is {w}x{h}")
     progress(
@@ -177,7 +194,7 @@ def train(
         row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0,
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
         history.append(row)
-        extra = {"epoch": epoch + 1, "history": history, "train_config": _jsonable(asdict(config)),
+        extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
                           "scenes": int(store.n_scenes)}}
         save_checkpoint(last, net, extra, optimizer=optimizer)

@@ -373,6 +373,58 @@ def bench_kinematics(
                f"max {max(times):.1f} ms over {pulls} pulls ({refused} refused)")
 
 
+@bench_app.command("policy")
+def bench_policy(
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
+    untrained: Annotated[bool, typer.Option(help="Time an untrained network of the default configuration instead.")] = False,
+    threads: Annotated[str, typer.Option(help="Comma-separated torch thread counts to time.")] = "1,2",
+    repeats: Annotated[int, typer.Option(help="Timed decisions per case.")] = 30,
+    sam_checkpoint: Annotated[Optional[Path], typer.Option(help="Spatial-action-map checkpoint (default: the shipped one, else untrained).")] = None,
+) -> None:
+    """Decision time (image in, action out), FLOPs and achieved FLOP rate of each policy."""
+    import torch
+
+    from mock_hardware.drivers import MockCamera
+    from policies.action_field import ActionFieldPolicy
+    from policies.benchmark import bench_decision, matmul_gflops
+    from policies.heuristic import HeuristicPolicy
+    from policies.network import ActionFieldNet
+    from robot_app.sim_setup import make_sim_cell
+    from robot_app.trial_setup import make_policy
+    from trials.segmentation import Background, segment
+
+    cell = make_sim_cell("tshirt", None, "hard", 1_000_000)
+    with MockCamera(cell) as camera:
+        background = Background.from_frame(camera.capture_background())
+        frame = camera.capture()
+    mask = segment(frame, background).mask
+    from policies.spatial_action_map import SpatialActionMapNet, SpatialActionMapPolicy
+
+    field = ActionFieldPolicy(ActionFieldNet()) if untrained else make_policy("action_field", 0, checkpoint)
+    # Speed does not depend on the weights: without a trained baseline, time an untrained one.
+    try:
+        sam = SpatialActionMapPolicy(SpatialActionMapNet()) if untrained else make_policy("spatial_action_map", 0, sam_checkpoint)
+    except RobotAppError:
+        sam = SpatialActionMapPolicy(SpatialActionMapNet())
+    typer.echo(f"640x480 frame, {field.spec.width}x{field.spec.height} network input, "
+               f"{'untrained' if untrained else 'trained'} action field; spatial action map of {sam.stack.rotations} "
+               f"rotations x {len(sam.stack.scales)} scales; {repeats} decisions each")
+    typer.echo("policy         threads  median ms  p10-p90 ms   GFLOP/decision  achieved GFLOP/s  matmul GFLOP/s")
+    for n in (int(t) for t in threads.split(",")):
+        torch.set_num_threads(n)
+        peak = matmul_gflops(n)
+        results = {}
+        for name, policy in (("action_field", field), ("spatial_map", sam), ("heuristic", HeuristicPolicy())):
+            b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if name == "spatial_map" else repeats)
+            results[name] = b
+            flops = f"{b.flops / 1e9:14.3f}" if b.flops else f"{'-':>14}"
+            rate = f"{b.gflops_per_s():16.1f}" if b.flops else f"{'-':>16}"
+            typer.echo(f"{name:<14} {n:>7}  {b.median_ms:9.1f}  {b.p10_ms:5.1f}-{b.p90_ms:<6.1f} {flops}  {rate}  {peak:14.1f}")
+        ratio = results["spatial_map"].median_ms / results["action_field"].median_ms
+        typer.echo(f"spatial action map / action field decision time at {n} thread(s): {ratio:.1f}x "
+                   "(the paper: 186.0 / 22.6 ms = 8.2x against Cloth Funnels on a GPU)")
+
+
 @app.command("train")
 def train_cmd(
     data: Annotated[Path, typer.Option(help="Zarr store written by `robot-app data generate`.")],
@@ -384,15 +436,16 @@ def train_cmd(
     threads: Annotated[Optional[int], typer.Option(help="Override [train] threads (CPU).")] = None,
     label: Annotated[Optional[str], typer.Option(help="coverage_delta (smoothing) or iou_delta (alignment).")] = None,
     lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
+    model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
     backbone_weights: Annotated[Optional[Path], typer.Option(help="A torchvision resnet18 state dict to start from.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
 ) -> None:
-    """Train the action-field network (CPU, or CUDA when present)."""
+    """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
     from policies.train import train
     from policies.train_config import load_train_config
 
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
-                                     "label": label, "lambda_s": lambda_s})
+                                     "label": label, "lambda_s": lambda_s, "model": model})
     last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 

@@ -12,7 +12,7 @@ from policies.base import Policy
 from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
-POLICIES = ("heuristic", "random", "action_field")
+POLICIES = ("heuristic", "random", "action_field", "spatial_action_map")
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
@@ -26,6 +26,10 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Pol
         from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
 
         return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT)
+    if name == "spatial_action_map":
+        from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, load_sam_checkpoint
+
+        return load_sam_checkpoint(checkpoint or DEFAULT_SAM_CHECKPOINT)
     raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
 
 

@@ -92,3 +92,12 @@ def test_flat_area_measured_on_the_simulated_cell_matches_the_garment(tmp_path):
     measured = float(result.stdout.split("flat area")[1].split()[0])
     truth = float(result.stdout.split("own:")[1].split()[0])
     assert measured == pytest.approx(truth, rel=0.02)
+
+
+def test_bench_policy_reports_time_flops_and_the_machine_rate():
+    result = run_cli("bench", "policy", "--untrained", "--repeats", "2", "--threads", "1")
+    assert result.returncode == 0, result.stderr
+    row = next(line for line in result.stdout.splitlines() if line.startswith("action_field"))
+    median_ms, flops, rate, peak = (float(row.split()[i]) for i in (2, 4, 5, 6))
+    assert "spatial action map / action field decision time" in result.stdout
+    assert median_ms > 0 and 0.5 < flops < 10 and 0 < rate < peak

@@ -1,0 +1,109 @@
+"""Training data (generation, store, pruning) and training of both networks."""
+
+import numpy as np
+import pytest
+import torch
+
+from drivers.errors import ConfigError, PolicyError
+from policies.action_field import ActionFieldPolicy
+from policies.checkpoint import load_checkpoint
+from policies.datagen import GenerationConfig, generate
+from policies.spatial_action_map import SpatialActionMapPolicy, load_sam_checkpoint
+from policies.store import DataStore, SceneRecord
+from policies.train import PruneConfig, TrainConfig, TrainingData, prune_indices, train
+
+
+def _scene(seed: int, n: int, rng) -> SceneRecord:
+    mask = np.zeros((96, 128), bool)
+    mask[30:70, 40:90] = True
+    rgb = rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    actions = np.column_stack([rng.uniform(40, 90, n), rng.uniform(30, 70, n), rng.uniform(-np.pi, np.pi, n), rng.uniform(3, 30, n)])
+    return SceneRecord(rgb, mask, seed, 0, 0, 0.5, 0.4, {
+        "action": actions, "coverage_delta": rng.uniform(-0.05, 0.1, n), "iou_delta": rng.uniform(-0.05, 0.1, n),
+        "slid_m": rng.uniform(0, 0.2, n), "contact": np.ones(n, bool)})
+
+
+@pytest.fixture
+def synthetic_store(tmp_path):
+    rng = np.random.default_rng(0)
+    store = DataStore.create_or_open(tmp_path / "data", 96, 128, {"note": "synthetic"})
+    for seed in range(6):
+        store.append_scene(_scene(seed, 10, rng))
+    return tmp_path / "data"
+
+
+def test_store_appends_scenes_with_no_samples_and_truncates_a_half_written_scene(tmp_path):
+    rng = np.random.default_rng(1)
+    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {})
+    store.append_scene(_scene(0, 4, rng))
+    store.append_scene(_scene(1, 0, rng))  # every pull of the scene was refused
+    assert store.committed == {"scenes": 2, "samples": 4}
+    # A kill after the rows were appended but before the commit: the next open drops them.
+    store.group["samples/action"].append(np.zeros((3, 4), np.float32))
+    reopened = DataStore.create_or_open(tmp_path / "d", 96, 128, {})
+    assert reopened.group["samples/action"].shape == (4, 4)
+    with pytest.raises(ConfigError, match="holds 128x96 images"):
+        DataStore.create_or_open(tmp_path / "d", 64, 64, {})
+
+
+def test_pruning_drops_negatives_and_keeps_a_share_of_low_values():
+    labels = np.array([-0.1, -0.001] + [0.001] * 1000 + [0.05] * 10)
+    kept = prune_indices(labels, PruneConfig(low_threshold=0.005, keep_low_fraction=0.3))
+    assert not np.isin([0, 1], kept).any()
+    assert set(range(1002, 1012)) <= set(kept.tolist())
+    assert 250 < np.sum((kept >= 2) & (kept < 1002)) < 350
+
+
+def test_flips_mirror_the_pull_with_the_image(synthetic_store):
+    data = TrainingData(DataStore.open(synthetic_store), TrainConfig())
+    idx = data.train_idx[:8]
+    plain = data.batch(idx, None, 1.0)
+    flipped = data.batch(idx, np.random.default_rng(3), 1.0)
+    for i in range(len(idx)):
+        x0, y0, t0 = plain["action"][i, :3].numpy()
+        x1, y1, t1 = flipped["action"][i, :3].numpy()
+        lr, tb = not np.isclose(x0, x1), not np.isclose(y0, y1)
+        # The pull's end point moves with the pixels.
+        end0 = np.array([x0 + np.cos(t0), y0 + np.sin(t0)])
+        end1 = np.array([x1 + np.cos(t1), y1 + np.sin(t1)])
+        expect = end0.copy()
+        if lr:
+            expect[0] = 127 - expect[0]
+        if tb:
+            expect[1] = 95 - expect[1]
+        np.testing.assert_allclose(end1, expect, atol=1e-4)
+        assert bool(flipped["mask"][i, int(round(y1)), int(round(x1))]) == bool(plain["mask"][i, int(round(y0)), int(round(x0))])
+
+
+@pytest.mark.parametrize("model", ["action_field", "spatial_action_map"])
+def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_store, tmp_path, model):
+    config = TrainConfig(epochs=1, batch_size=8, threads=1, model=model)
+    out = tmp_path / "run"
+    last = train(synthetic_store, out, config, progress=lambda _: None)
+    assert (out / "loss_curves.png").stat().st_size > 0 and (out / "loss_curves.csv").exists()
+    net, payload = load_checkpoint(last, kind=model)
+    assert payload["extra"]["epoch"] == 1 and payload["extra"]["data"]["scenes"] == 6
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    train(synthetic_store, out, TrainConfig(epochs=2, batch_size=8, threads=1, model=model), progress=lambda _: None)
+    net2, payload2 = load_checkpoint(last, kind=model)
+    assert payload2["extra"]["epoch"] == 2 and len(payload2["extra"]["history"]) == 2
+    assert any(not torch.equal(before[k], v) for k, v in net2.state_dict().items())
+    if model == "action_field":
+        assert isinstance(ActionFieldPolicy.from_checkpoint(last), ActionFieldPolicy)
+        with pytest.raises(PolicyError, match="not a spatial_action_map one"):
+            load_sam_checkpoint(last)
+    else:
+        assert isinstance(load_sam_checkpoint(last), SpatialActionMapPolicy)
+
+
+def test_generation_labels_real_pulls_and_resumes(tmp_path):
+    config = GenerationConfig(categories=("towel",), hard_fraction=0.0, pulls_per_scene=2, vertices=200)
+    store = generate(tmp_path / "gen", [3], config, workers=1)
+    assert store.n_scenes == 1 and 1 <= store.n_samples <= 2
+    samples = store.read_samples()
+    assert np.all(np.abs(samples["coverage_delta"]) < 1.0) and samples["action"].shape[1] == 4
+    assert store.attrs["physics"]["elastic_damping"] > 0 and store.attrs["generation"]["categories"] == ["towel"]
+    again = generate(tmp_path / "gen", [3, 4], config, workers=1)
+    assert sorted(again.scene_seeds()) == [3, 4]  # seed 3 was not generated twice
+    with pytest.raises(ConfigError, match="training seeds"):
+        generate(tmp_path / "gen", [1_000_001], config)
