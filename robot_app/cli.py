@@ -450,13 +450,28 @@ def train_cmd(
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 
 
+@app.command("export-checkpoint")
+def export_checkpoint(
+    source: Annotated[Path, typer.Option("--from", help="Training checkpoint (e.g. runs/train/last.pt).")],
+    dest: Annotated[Path, typer.Option("--to", help="Where to write the shipping checkpoint.")] = Path("policies/checkpoints/action_field.pt"),
+) -> None:
+    """Write a training checkpoint as a shipping one: fp16 weights, no optimizer state."""
+    from policies.checkpoint import load_checkpoint, save_checkpoint
+
+    net, payload = load_checkpoint(source)
+    extra = {k: v for k, v in payload["extra"].items()}
+    extra["exported_from"] = str(source)
+    save_checkpoint(dest, net, extra, half=True)
+    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')})")
+
+
 @app.command("run-trial")
 def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
-    policy: Annotated[str, typer.Option(help="heuristic, random, or action_field (needs a trained checkpoint).")] = "heuristic",
-    checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the action-field policy.")] = None,
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field, spatial_action_map, heuristic or random.")] = "auto",
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
     seed: SeedOpt = 0,
@@ -481,6 +496,10 @@ def run_trial(
     stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
     config = TrialConfig(press_force, dry_run=dry_run, stop=stop)
+    if policy == "auto":
+        from policies.action_field import DEFAULT_CHECKPOINT
+
+        policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
     chosen = make_policy(policy, seed, checkpoint)
     if cell == "sim":
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2)

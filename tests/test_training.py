@@ -89,7 +89,14 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
     assert payload2["extra"]["epoch"] == 2 and len(payload2["extra"]["history"]) == 2
     assert any(not torch.equal(before[k], v) for k, v in net2.state_dict().items())
     if model == "action_field":
-        assert isinstance(ActionFieldPolicy.from_checkpoint(last), ActionFieldPolicy)
+        from robot_app.cli import export_checkpoint
+
+        shipped = tmp_path / "ship" / "action_field.pt"
+        export_checkpoint(source=last, dest=shipped)
+        payload3 = torch.load(shipped, weights_only=False)
+        assert "optimizer" not in payload3 and payload3["model"]["encoder.conv1.weight"].dtype == torch.float16
+        assert shipped.stat().st_size < 0.6 * last.stat().st_size
+        assert isinstance(ActionFieldPolicy.from_checkpoint(shipped), ActionFieldPolicy)
         with pytest.raises(PolicyError, match="not a spatial_action_map one"):
             load_sam_checkpoint(last)
     else:
