@@ -21,7 +21,7 @@ from calibration.detection import BoardDetection, detect_board, draw_detection
 from calibration.hand_eye import MIN_POSES, HandEyeResult, calibrate
 from calibration.plane import TablePlane, depth_to_points, fit_plane
 from calibration.poses import PoseSpread, generate_poses
-from drivers.errors import CalibrationError, RobotAppError, SafetyError
+from drivers.errors import CalibrationError, SafetyError
 from drivers.protocols import Camera
 
 
@@ -52,13 +52,17 @@ class UserIO(Protocol):
 class ScriptedIO:
     """Answers from a list, for tests and unattended runs; records what was said."""
 
-    def __init__(self, answers: list[str], on_ask: Callable[[str], None] | None = None) -> None:
+    def __init__(self, answers: list[str], on_ask: Callable[[str], None] | None = None,
+                 echo: Callable[[str], None] | None = None) -> None:
         self.answers = list(answers)
         self.log: list[str] = []
         self.on_ask = on_ask
+        self.echo = echo
 
     def say(self, text: str) -> None:
         self.log.append(text)
+        if self.echo is not None:
+            self.echo(text)
 
     def ask(self, question: str, choices: str, default: str) -> str:
         self.log.append(question)
@@ -291,10 +295,8 @@ def run_wizard(camera: Camera, arm: PosableArm, board: BoardSpec, io: UserIO, co
     wizard = CalibrationWizard(camera, arm, board, io, config, log_rerun)
     try:
         outcome = wizard.run()
-    except RobotAppError:
+        outcome.calibration.save(out)
+    finally:
         wizard.close()
-        raise
-    outcome.calibration.save(out)
     io.say(f"Saved the calibration to {out}")
-    wizard.close()
     return outcome

@@ -25,11 +25,6 @@ from drivers.types import CameraIntrinsics, Frame
 from mock_hardware.scene import SimCameraConfig
 from mock_hardware.ur_standin import T_WORLD_BASE
 
-# The tool points down; the board hangs 6 cm below the flange facing the
-# camera, turned and tilted a little as a hand-made mount would be.
-TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
-
-
 def _rot(axis: str, angle_rad: float) -> np.ndarray:
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return {
@@ -46,6 +41,8 @@ def _T(R: np.ndarray, t) -> np.ndarray:
     return T
 
 
+# The board hangs 6 cm below the flange facing the camera, turned and
+# tilted a little as a hand-made mount would be.
 DEFAULT_T_TCP_BOARD = _T(_rot("x", np.pi) @ _rot("z", np.radians(12)) @ _rot("x", np.radians(3)), [0.01, -0.005, 0.06])
 
 

@@ -6,19 +6,12 @@ import tomllib
 from dataclasses import fields, replace
 from pathlib import Path
 
+from drivers.config import build_config
 from drivers.errors import ConfigError
 from policies.losses import LossWeights
 from policies.train import PruneConfig, TrainConfig
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_default.toml"
-
-
-def _build(cls, section: dict, where: str):
-    known = {f.name for f in fields(cls)}
-    unknown = set(section) - known
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
-    return cls(**section)
 
 
 def load_train_config(path: Path | None = None, overrides: dict | None = None) -> TrainConfig:
@@ -29,9 +22,9 @@ def load_train_config(path: Path | None = None, overrides: dict | None = None) -
         raise ConfigError(f"training config {path} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"training config {path} is not valid TOML: {exc}") from None
-    loss = _build(LossWeights, raw.get("loss", {}), f"{path} [loss]")
-    prune = _build(PruneConfig, raw.get("prune", {}), f"{path} [prune]")
-    config = _build(TrainConfig, {**raw.get("train", {}), "loss": loss, "prune": prune}, f"{path} [train]")
+    loss = build_config(LossWeights, raw.get("loss", {}), f"{path} [loss]")
+    prune = build_config(PruneConfig, raw.get("prune", {}), f"{path} [prune]")
+    config = build_config(TrainConfig, {**raw.get("train", {}), "loss": loss, "prune": prune}, f"{path} [train]")
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     loss_over = {k: overrides.pop(k) for k in list(overrides) if k in {f.name for f in fields(LossWeights)}}
     if loss_over:

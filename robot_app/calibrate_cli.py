@@ -117,9 +117,7 @@ def hand_eye_cmd(
         sim, camera, arm, spec = _real_rig(ip, model, serial, board)
     else:
         raise ConfigError(f"--cell must be sim or real, not {cell!r}")
-    io = ScriptedIO([""] * (10 * poses + 10)) if yes else TerminalIO()
-    if yes:
-        io.say = typer.echo  # type: ignore[method-assign]
+    io = ScriptedIO([""] * (10 * poses + 10), echo=typer.echo) if yes else TerminalIO()
     config = WizardConfig(mode=mode_key, auto=auto, poses=poses, speed_m_s=speed, out_dir=views)
     with camera, arm:
         outcome = run_wizard(camera, arm, spec, io, config, out)

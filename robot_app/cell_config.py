@@ -19,9 +19,10 @@ Relative paths are relative to the TOML file.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
+from drivers.config import build_config
 from drivers.errors import ConfigError
 
 
@@ -59,7 +60,7 @@ class RealCellConfig:
         values = dict(self.camera)
         if "playback_file" in values:
             values["playback_file"] = self.path.parent / values["playback_file"]
-        return _build(RealSenseConfig, values, "[camera]", self.path)
+        return build_config(RealSenseConfig, values, f"{self.path} [camera]")
 
     def arm_config(self):
         from drivers.ur_arm import URConfig, Workspace
@@ -73,15 +74,7 @@ class RealCellConfig:
         for key in ("tcp_offset", "clear_pose"):
             if key in values:
                 values[key] = tuple(values[key])
-        return _build(URConfig, values, "[arm]", self.path)
-
-
-def _build(kind, values: dict, section: str, path: Path):
-    known = {f.name for f in fields(kind)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"{path} {section}: unknown keys {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    return kind(**values)
+        return build_config(URConfig, values, f"{self.path} [arm]")
 
 
 def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_area_m2: float, echo=print):
