@@ -67,6 +67,12 @@ class URConfig:
     retry_delay_s: float = 1.0
     clear_pose: tuple[float, ...] = (0.0, -0.3, 0.35, np.pi, 0.0, 0.0)
     workspace: Workspace = field(default_factory=Workspace)
+    # A slide that would leave the workspace is cut at its edge (minus a margin)
+    # when at least min_slide_m remains: a garment near the edge of reach can
+    # still be pulled outwards, by less. Off: such pulls are refused.
+    shorten_to_workspace: bool = True
+    min_slide_m: float = 0.03
+    workspace_margin_m: float = 0.01
 
 
 def _default_interfaces(ip: str) -> tuple[Any, Any]:
@@ -104,6 +110,7 @@ class URArm(ConnectedInWith):
         self.control: Any = None
         self.receive: Any = None
         self.kinematics = URKinematics(config.model, pose_to_matrix(config.tcp_offset))
+        self.last_plan_note = ""
 
     # --- connection --------------------------------------------------------------
     def connect(self) -> None:
@@ -210,14 +217,38 @@ class URArm(ConnectedInWith):
             raise ArmError("the robot refused the motion; check the pendant's log")
         return ok
 
+    def _slide_inside_workspace(self, start: np.ndarray, direction: np.ndarray, distance_m: float) -> float:
+        """The longest slide along ``direction`` (up to ``distance_m``) that ends inside the workspace."""
+        c = self.config
+        lo = np.array(c.workspace.lo[:2]) + c.workspace_margin_m
+        hi = np.array(c.workspace.hi[:2]) - c.workspace_margin_m
+        reach = distance_m
+        for axis in range(2):
+            d = direction[axis]
+            if abs(d) > 1e-12:
+                bound = hi[axis] if d > 0 else lo[axis]
+                reach = min(reach, (bound - start[axis]) / d)
+        return max(reach, 0.0)
+
     def plan_pull(self, command: PullCommand) -> dict[str, np.ndarray]:
-        """The pull's poses, checked against the workspace and the arm's reach."""
+        """The pull's poses, checked against the workspace and the arm's reach.
+
+        A slide cut short at the workspace's edge is reported in
+        ``self.last_plan_note`` (and in the pull's result).
+        """
         c = self.config
         start = np.asarray(command.start_base, dtype=float).copy()
         start[2] = c.table_z_m
         direction = np.asarray(command.direction_base, dtype=float)
         direction = direction / max(np.linalg.norm(direction[:2]), 1e-12)
-        end = start + np.array([direction[0], direction[1], 0.0]) * command.distance_m
+        distance = command.distance_m
+        self.last_plan_note = ""
+        end = start + np.array([direction[0], direction[1], 0.0]) * distance
+        if c.shorten_to_workspace and c.workspace.contains(start, margin=1e-6) and not c.workspace.contains(end, margin=1e-6):
+            fitted = self._slide_inside_workspace(start, direction, distance)
+            if fitted >= c.min_slide_m:
+                self.last_plan_note = (f"slide shortened from {distance:.3f} m to {fitted:.3f} m to stay inside the workspace")
+                end = start + np.array([direction[0], direction[1], 0.0]) * fitted
         above = np.array([0, 0, c.approach_height_m])
         points = {"approach": start + above, "press": start, "slide end": end, "lift": end + above}
         for name, p in points.items():
@@ -292,7 +323,8 @@ class URArm(ConnectedInWith):
             if isinstance(exc, RuntimeError):
                 raise ArmError(f"lost the connection to the UR during the pull ({exc}); check the network, then reconnect") from None
             raise
-        return PullResult(contact, True, slid, np.asarray(times), np.asarray(forces), np.asarray(tcps).reshape(-1, 3), "")
+        return PullResult(contact, True, slid, np.asarray(times), np.asarray(forces), np.asarray(tcps).reshape(-1, 3),
+                          self.last_plan_note)
 
     def _abort(self) -> None:
         """Stop pressing; lift if the robot can still move. Never raises."""

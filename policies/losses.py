@@ -1,8 +1,13 @@
 """The paper's losses (SPEC section 3), written with tensor ops.
 
-Every term is the paper's "Mean(SmoothL1(pred * M, gt * M))": a mean over
-all pixels of the image, most of which are masked to zero on both sides.
-The distance loss is taken in units of the distance head's base d_b so
+The paper writes every term as "Mean(SmoothL1(pred * M, gt * M))". Taken
+literally that is a mean over all pixels of the image, and the enlarged
+action mask covers ~29 of the 12,288 pixels of a 128x96 image: the action
+terms then weigh 1/400 of what they should against weight decay and the
+background term, and a first training run on 1.8k samples collapsed to one
+constant angle and length. By default each term is therefore the mean over
+its mask's pixels (``mask_mean``); ``mask_mean = False`` gives the literal
+whole-image mean. The distance loss is taken in units of the distance head's base d_b so
 that it is on the scale of the angle terms; lambda_p is not given in the
 paper (it was grid-searched) and defaults to 1.
 """
@@ -23,6 +28,7 @@ class LossWeights:
     lambda_d: float = 0.1
     lambda_s: float = 0.0  # 0 for smoothing, 25 for alignment
     radius_px: int = 3
+    mask_mean: bool = True  # mean over the mask's pixels, not the whole image (see the module note)
 
 
 def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:
@@ -40,10 +46,16 @@ def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius:
     return (disk & garment.bool()).float()
 
 
-def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor | float, mask: torch.Tensor) -> torch.Tensor:
+def _masked_mean(per_pixel: torch.Tensor, mask: torch.Tensor, mask_mean: bool) -> torch.Tensor:
+    """Mean of a per-pixel loss over the batch's masked pixels (or over every pixel)."""
+    total = (per_pixel * mask).sum()
+    return total / mask.sum().clamp(min=1.0) if mask_mean else total / per_pixel.numel()
+
+
+def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor | float, mask: torch.Tensor, mask_mean: bool) -> torch.Tensor:
     if not torch.is_tensor(target):
         target = torch.full_like(pred, float(target))
-    return F.smooth_l1_loss(pred * mask, target * mask, reduction="mean")
+    return _masked_mean(F.smooth_l1_loss(pred * mask, target * mask, reduction="none"), mask, mask_mean)
 
 
 def forward_warp(mask: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
@@ -93,12 +105,13 @@ def action_field_loss(
     theta = action[:, 2].view(-1, 1, 1).expand_as(m_e)
     gt_d = (action[:, 3] / d_base_px).view(-1, 1, 1).expand_as(m_e)
 
-    l_a = _masked_smooth_l1(out["score"], gt_s, m_e)
-    l_b = _masked_smooth_l1(out["score"], -1.0, m_b)
-    l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_e)
-    l_cos = _masked_smooth_l1(out["cos"], torch.cos(theta), m_e)
-    l_p = (((out["sin"] ** 2 + out["cos"] ** 2) - 1.0) ** 2 * m_e).mean()
-    l_d = _masked_smooth_l1(out["distance_px"] / d_base_px, gt_d, m_e)
+    mm = weights.mask_mean
+    l_a = _masked_smooth_l1(out["score"], gt_s, m_e, mm)
+    l_b = _masked_smooth_l1(out["score"], -1.0, m_b, mm)
+    l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_e, mm)
+    l_cos = _masked_smooth_l1(out["cos"], torch.cos(theta), m_e, mm)
+    l_p = _masked_mean(((out["sin"] ** 2 + out["cos"] ** 2) - 1.0) ** 2, m_e, mm)
+    l_d = _masked_smooth_l1(out["distance_px"] / d_base_px, gt_d, m_e, mm)
     l_score = l_a + weights.lambda_b * l_b
     l_angle = l_sin + l_cos + weights.lambda_p * l_p
     total = l_score + weights.lambda_a * l_angle + weights.lambda_d * l_d

@@ -2,8 +2,9 @@
 
 Data: a Zarr store from ``robot-app data generate``, pruned as the paper
 does (negative labels dropped, low-value ones down-sampled). Validation
-holds out whole scenes. Augmentation: horizontal/vertical flips that also
-mirror theta, and colour jitter (labels unchanged).
+holds out whole scenes. Augmentation (``policies/augment.py``): mirrors
+and turns of the whole scene that move the pull with it, and colour jitter
+(labels unchanged).
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from policies.augment import augment
 from policies.checkpoint import load_checkpoint, save_checkpoint
+from policies.map_figure import write_map_figure
 from policies.losses import LossWeights, action_field_loss
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
@@ -45,6 +48,8 @@ class TrainConfig:
     # Coverage changes are a few hundredths; scaled so that SmoothL1 works
     # in its quadratic range and the scores sit on the scale of gt_b = -1.
     score_scale: float = 10.0
+    # Random turns of the scene about the garment (with the pull); mirrors are always on.
+    rotations: bool = True
     threads: int = 2
     seed: int = 0
     loss: LossWeights = field(default_factory=LossWeights)
@@ -85,21 +90,14 @@ class TrainingData:
         self.train_idx = np.flatnonzero(~is_val)
         self.val_idx = np.flatnonzero(is_val)
 
-    def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float) -> dict[str, torch.Tensor]:
+    def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float,
+              rotations: bool = True) -> dict[str, torch.Tensor]:
         rgb = self.rgb[self.scene[idx]].copy()
         mask = self.mask[self.scene[idx]].copy()
         action = self.action[idx].copy()
-        H, W = mask.shape[1:]
         if rng is not None:
             for i in range(len(idx)):
-                if rng.random() < 0.5:  # mirror left-right: x -> W-1-x, theta -> pi - theta
-                    rgb[i], mask[i] = rgb[i, :, ::-1], mask[i, :, ::-1]
-                    action[i, 0] = W - 1 - action[i, 0]
-                    action[i, 2] = np.pi - action[i, 2]
-                if rng.random() < 0.5:  # mirror top-bottom: y -> H-1-y, theta -> -theta
-                    rgb[i], mask[i] = rgb[i, ::-1], mask[i, ::-1]
-                    action[i, 1] = H - 1 - action[i, 1]
-                    action[i, 2] = -action[i, 2]
+                rgb[i], mask[i], action[i] = augment(rgb[i], mask[i], action[i], rng, rotations)
             gains = rng.uniform(0.8, 1.2, size=(len(idx), 1, 1, 3)) * rng.uniform(0.85, 1.15, size=(len(idx), 1, 1, 1))
             rgb = np.clip(rgb.astype(np.float32) * gains, 0, 255)
         return {
@@ -121,7 +119,8 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
     batches = 0
     order = rng.permutation(idx) if training else idx
     for start in range(0, len(order), config.batch_size):
-        b = data.batch(order[start : start + config.batch_size], rng if training else None, config.score_scale)
+        b = data.batch(order[start : start + config.batch_size], rng if training else None, config.score_scale,
+                       config.rotations)
         device = next(net.parameters()).device
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
@@ -199,6 +198,9 @@ def train(
                           "scenes": int(store.n_scenes)}}
         save_checkpoint(last, net, extra, optimizer=optimizer)
         write_curves(out_dir, history)
+        if config.model == "action_field" and len(data.val_idx):
+            scenes = np.unique(data.scene[data.val_idx])[:4]
+            write_map_figure(net, data.rgb[scenes], data.mask[scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
         progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}  "
                  f"({row['seconds']:.0f} s)")
     progress(f"trained in {time.perf_counter() - t_start:.0f} s")

@@ -8,6 +8,7 @@
     press_force_n = 5.0
     workspace_lo = [-0.45, -0.75, -0.01]
     workspace_hi = [0.45, -0.2, 0.40]
+    shorten_to_workspace = true   # cut a slide at the box's edge instead of refusing it
     [calibration]
     file = "calibration.json"     # from `robot-app calibrate hand-eye`
     [segmentation]

@@ -39,16 +39,37 @@ def test_each_loss_term_matches_a_hand_computation():
     garment, out, action = _setup()
     w = LossWeights(radius_px=1)  # disk of radius 1: the centre and its 4 neighbours, all garment
     t = action_field_loss(out, garment, action, torch.tensor([0.1]), d_base_px=10.0, weights=w)
-    n = 25.0
-    assert math.isclose(t["L_a"].item(), 5 * smooth_l1(0.5 - 0.1) / n, rel_tol=1e-6)
-    assert math.isclose(t["L_b"].item(), 16 * smooth_l1(0.5 + 1.0) / n, rel_tol=1e-6)
-    assert math.isclose(t["L_sin"].item(), 5 * smooth_l1(0.6 - 1.0) / n, rel_tol=1e-6)
-    assert math.isclose(t["L_cos"].item(), 5 * smooth_l1(0.6 - 0.0) / n, abs_tol=1e-7)
-    assert math.isclose(t["L_p"].item(), 5 * (0.72 - 1.0) ** 2 / n, rel_tol=1e-6)
-    assert math.isclose(t["L_distance"].item(), 5 * smooth_l1(2.0 - 1.0) / n, rel_tol=1e-6)
+    # Each term is the mean over its own mask: 5 action pixels, 16 background pixels.
+    assert math.isclose(t["L_a"].item(), smooth_l1(0.5 - 0.1), rel_tol=1e-6)
+    assert math.isclose(t["L_b"].item(), smooth_l1(0.5 + 1.0), rel_tol=1e-6)
+    assert math.isclose(t["L_sin"].item(), smooth_l1(0.6 - 1.0), rel_tol=1e-6)
+    assert math.isclose(t["L_cos"].item(), smooth_l1(0.6 - 0.0), abs_tol=1e-7)
+    assert math.isclose(t["L_p"].item(), (0.72 - 1.0) ** 2, rel_tol=1e-6)
+    assert math.isclose(t["L_distance"].item(), smooth_l1(2.0 - 1.0), rel_tol=1e-6)
     expected_total = (t["L_a"] + 0.001 * t["L_b"] + 0.1 * (t["L_sin"] + t["L_cos"] + t["L_p"]) + 0.1 * t["L_distance"]).item()
     assert math.isclose(t["total"].item(), expected_total, rel_tol=1e-6)
     assert "L_shape" not in t
+
+
+def test_the_literal_whole_image_mean_divides_by_every_pixel():
+    garment, out, action = _setup()
+    t = action_field_loss(out, garment, action, torch.tensor([0.1]), 10.0, LossWeights(radius_px=1, mask_mean=False))
+    n = 25.0
+    assert math.isclose(t["L_a"].item(), 5 * smooth_l1(0.5 - 0.1) / n, rel_tol=1e-6)
+    assert math.isclose(t["L_b"].item(), 16 * smooth_l1(0.5 + 1.0) / n, rel_tol=1e-6)
+    assert math.isclose(t["L_p"].item(), 5 * (0.72 - 1.0) ** 2 / n, rel_tol=1e-6)
+    assert math.isclose(t["L_distance"].item(), 5 * smooth_l1(2.0 - 1.0) / n, rel_tol=1e-6)
+
+
+def test_mask_mean_weighs_every_action_pixel_of_a_batch_equally():
+    # Two samples, one pull at the centre (5 pixels) and one in a corner of
+    # the garment (3 pixels): the mean is over all 8 action pixels.
+    garment, out, _ = _setup()
+    garment, out = garment.repeat(2, 1, 1), {k: v.repeat(2, 1, 1) for k, v in out.items()}
+    action = torch.tensor([[2.0, 2.0, 0.0, 10.0], [1.0, 1.0, 0.0, 10.0]])
+    t = action_field_loss(out, garment, action, torch.tensor([0.1, 0.3]), 10.0, LossWeights(radius_px=1))
+    expected = (5 * smooth_l1(0.5 - 0.1) + 3 * smooth_l1(0.5 - 0.3)) / 8
+    assert math.isclose(t["L_a"].item(), expected, rel_tol=1e-6)
 
 
 def test_shape_loss_is_added_with_its_weight():

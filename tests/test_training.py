@@ -1,11 +1,14 @@
 """Training data (generation, store, pruning) and training of both networks."""
 
+import cv2
 import numpy as np
 import pytest
 import torch
+import typer
 
 from drivers.errors import ConfigError, PolicyError
 from policies.action_field import ActionFieldPolicy
+from policies.augment import rotate
 from policies.checkpoint import load_checkpoint
 from policies.datagen import GenerationConfig, generate
 from policies.spatial_action_map import SpatialActionMapPolicy, load_sam_checkpoint
@@ -58,7 +61,7 @@ def test_flips_mirror_the_pull_with_the_image(synthetic_store):
     data = TrainingData(DataStore.open(synthetic_store), TrainConfig())
     idx = data.train_idx[:8]
     plain = data.batch(idx, None, 1.0)
-    flipped = data.batch(idx, np.random.default_rng(3), 1.0)
+    flipped = data.batch(idx, np.random.default_rng(3), 1.0, rotations=False)
     for i in range(len(idx)):
         x0, y0, t0 = plain["action"][i, :3].numpy()
         x1, y1, t1 = flipped["action"][i, :3].numpy()
@@ -75,6 +78,42 @@ def test_flips_mirror_the_pull_with_the_image(synthetic_store):
         assert bool(flipped["mask"][i, int(round(y1)), int(round(x1))]) == bool(plain["mask"][i, int(round(y0)), int(round(x0))])
 
 
+def test_a_turn_moves_the_pull_start_and_end_with_the_image():
+    # Mark the pull's start and a point 12 px along its direction on an
+    # otherwise uniform image; after the turn both marks must sit where the
+    # turned action says they are.
+    H, W = 96, 128
+    mask = np.zeros((H, W), bool)
+    mask[28:68, 40:88] = True
+    action = np.array([70.0, 40.0, 0.3, 12.0], np.float32)
+    rgb = np.zeros((H, W, 3), np.uint8)
+    end = (action[0] + 12 * np.cos(action[2]), action[1] + 12 * np.sin(action[2]))
+    cv2.circle(rgb, (int(round(action[0])), int(round(action[1]))), 2, (255, 0, 0), -1)
+    cv2.circle(rgb, (int(round(end[0])), int(round(end[1]))), 2, (0, 255, 0), -1)
+    for angle in (np.pi / 2, -2.0, 2.8):
+        turned = rotate(rgb, mask, action, angle)
+        assert turned is not None
+        rgb_t, mask_t, a = turned
+        def blob(channel):
+            ys, xs = np.nonzero(rgb_t[:, :, channel] > 100)
+            return xs.mean(), ys.mean()
+        np.testing.assert_allclose(blob(0), a[:2], atol=1.0)
+        np.testing.assert_allclose(blob(1), (a[0] + 12 * np.cos(a[2]), a[1] + 12 * np.sin(a[2])), atol=1.0)
+        assert abs(int(mask_t.sum()) - int(mask.sum())) < 0.05 * mask.sum()
+        assert a[3] == action[3]
+    # A quarter turn of the 48x40 patch about its centre gives a 40x48 patch.
+    _, mask_q, _ = rotate(rgb, mask, action, np.pi / 2)
+    ys, xs = np.nonzero(mask_q)
+    assert (xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) in {(40, 48), (41, 48), (40, 49), (41, 49)}
+
+
+def test_a_turn_that_pushes_the_garment_out_of_view_is_not_used():
+    mask = np.zeros((96, 128), bool)
+    mask[2:94, 10:120] = True  # fills the view: any large turn cuts it
+    rgb = np.zeros((96, 128, 3), np.uint8)
+    assert rotate(rgb, mask, np.array([60.0, 50.0, 0.0, 10.0]), np.pi / 4) is None
+
+
 @pytest.mark.parametrize("model", ["action_field", "spatial_action_map"])
 def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_store, tmp_path, model):
     config = TrainConfig(epochs=1, batch_size=8, threads=1, model=model)
@@ -88,11 +127,22 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
     net2, payload2 = load_checkpoint(last, kind=model)
     assert payload2["extra"]["epoch"] == 2 and len(payload2["extra"]["history"]) == 2
     assert any(not torch.equal(before[k], v) for k, v in net2.state_dict().items())
+    # The map picture is for the action field only (the baseline has no per-pixel pull).
+    assert (out / "val_maps.png").exists() == (model == "action_field")
     if model == "action_field":
         from robot_app.cli import export_checkpoint
 
         shipped = tmp_path / "ship" / "action_field.pt"
-        export_checkpoint(source=last, dest=shipped)
+        export_checkpoint(source=last, dest=shipped, eval_dir=None)
+        card = (tmp_path / "ship" / "action_field.md").read_text()
+        assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
+        evaluated = tmp_path / "eval"
+        evaluated.mkdir()
+        (evaluated / "results.md").write_text("| policy | tshirt hard |\n| --- | --- |\n| action_field | 0.5 |")
+        export_checkpoint(source=last, dest=shipped, eval_dir=[evaluated])
+        assert "| action_field | 0.5 |" in (tmp_path / "ship" / "action_field.md").read_text()
+        with pytest.raises(typer.BadParameter, match="robot-app eval"):
+            export_checkpoint(source=last, dest=shipped, eval_dir=[tmp_path / "nowhere"])
         payload3 = torch.load(shipped, weights_only=False)
         assert "optimizer" not in payload3 and payload3["model"]["encoder.conv1.weight"].dtype == torch.float16
         assert shipped.stat().st_size < 0.6 * last.stat().st_size

@@ -121,3 +121,25 @@ def test_calibration_moves_refuse_unreachable_poses_and_freedrive_uses_teach_mod
     assert standin.teach_mode
     arm.freedrive(False)
     assert not standin.teach_mode
+
+
+def test_a_slide_leaving_the_workspace_is_cut_at_its_edge_or_refused_when_too_short():
+    from dataclasses import replace
+
+    config = standin_config()
+    hi_x = config.workspace.hi[0]
+    arm = URArm(config, interfaces=lambda ip: (None, None))  # planning only: nothing connects or moves
+    outwards = np.array([1.0, 0.0, 0.0])
+    points = arm.plan_pull(PullCommand(np.array([hi_x - 0.15, -0.6, 0.0]), outwards, 0.4, 3.0))
+    assert points["slide end"][0] == pytest.approx(hi_x - config.workspace_margin_m)
+    assert config.workspace.contains(points["lift"])
+    assert "shortened from 0.400 m to 0.140 m" in arm.last_plan_note
+    # Inside already: nothing changes and no note.
+    points = arm.plan_pull(PullCommand(np.array([hi_x - 0.15, -0.6, 0.0]), outwards, 0.1, 3.0))
+    assert points["slide end"][0] == pytest.approx(hi_x - 0.05) and arm.last_plan_note == ""
+    # Less than min_slide_m would remain: refused.
+    with pytest.raises(SafetyError, match="slide end point .* outside the workspace"):
+        arm.plan_pull(PullCommand(np.array([hi_x - 0.03, -0.6, 0.0]), outwards, 0.4, 3.0))
+    strict = URArm(replace(config, shorten_to_workspace=False), interfaces=lambda ip: (None, None))
+    with pytest.raises(SafetyError, match="slide end point"):
+        strict.plan_pull(PullCommand(np.array([hi_x - 0.15, -0.6, 0.0]), outwards, 0.4, 3.0))

@@ -1,0 +1,65 @@
+"""The model card that ships beside a checkpoint: what it was trained on, how, and how it did.
+
+Everything in it is read from the checkpoint's own record (data, configs,
+per-epoch history) and from evaluation folders written by `robot-app eval`,
+so the card cannot drift from the run that made it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def _training_section(extra: dict, network: dict) -> list[str]:
+    history = extra.get("history", [])
+    data = extra.get("data", {})
+    cfg = extra.get("train_config", {})
+    seconds = sum(float(r.get("seconds", 0.0)) for r in history)
+    last = history[-1] if history else {}
+    lines = [
+        "## Training",
+        "",
+        f"- data: `{data.get('store', '?')}`: {data.get('scenes', '?')} scenes, {data.get('samples', '?')} labelled pulls, "
+        f"{data.get('kept', '?')} after pruning (negatives dropped, low-value ones down-sampled)",
+        f"- epochs: {extra.get('epoch', len(history))}; wall time {seconds:.0f} s ({seconds / 60:.1f} min) on "
+        f"{cfg.get('threads', '?')} CPU threads",
+        f"- last epoch: train loss {last.get('train_total', float('nan')):.4f}, "
+        f"validation loss {last.get('val_total', float('nan')):.4f} (held-out scenes)",
+        f"- network: {network.get('width')}x{network.get('height')} input, decoder {network.get('decoder_channels')}, "
+        f"score heads {network.get('score_channels')}",
+        "- training configuration:",
+        "",
+        "```json",
+        json.dumps(cfg, indent=1, sort_keys=True),
+        "```",
+        "",
+    ]
+    return lines
+
+
+def _evaluation_section(eval_dirs: list[Path]) -> list[str]:
+    lines = ["## Evaluation", ""]
+    for folder in eval_dirs:
+        results = folder / "results.md"
+        config = folder / "config.json"
+        if not results.exists():
+            raise FileNotFoundError(f"{results} does not exist; run `robot-app eval --out {folder}` first")
+        lines += [f"From `{folder}`" + (f" (config: `{json.loads(config.read_text())}`)" if config.exists() else "") + ":", ""]
+        lines += [results.read_text().strip(), ""]
+    return lines
+
+
+def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None) -> Path:
+    extra = payload.get("extra", {})
+    lines = [
+        f"# Model card: `{checkpoint_name}`",
+        "",
+        f"Kind: {payload.get('kind', 'action_field')}; exported from `{extra.get('exported_from', '?')}` as fp16.",
+        "",
+        *_training_section(extra, payload.get("network", {})),
+        *(_evaluation_section(eval_dirs) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
+    ]
+    path = Path(path)
+    path.write_text("\n".join(lines))
+    return path
