@@ -10,6 +10,7 @@ and turns of the whole scene that move the pull with it, and colour jitter
 from __future__ import annotations
 
 import csv
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -40,6 +41,9 @@ class TrainConfig:
     epochs: int = 30
     batch_size: int = 32
     lr: float = 1e-3
+    # "cosine": lr * (1 + cos(pi * epoch / epochs)) / 2 each epoch, so a fixed
+    # CPU budget ends on small steps; "constant" keeps lr.
+    lr_schedule: str = "cosine"
     weight_decay: float = 1e-4
     val_fraction: float = 0.1
     label: str = "coverage_delta"  # or "iou_delta" for alignment
@@ -108,6 +112,15 @@ class TrainingData:
         }
 
 
+def epoch_lr(config: TrainConfig, epoch: int) -> float:
+    """The learning rate of 0-based ``epoch``."""
+    if config.lr_schedule == "constant":
+        return config.lr
+    if config.lr_schedule == "cosine":
+        return config.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(config.epochs, 1)))
+    raise ValueError(f"unknown lr_schedule {config.lr_schedule!r}; use cosine or constant")
+
+
 def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -150,6 +163,7 @@ def train(
     progress: Callable[[str], None] = print,
 ) -> Path:
     """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint."""
+    epoch_lr(config, 0)  # refuses an unknown schedule before any work
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     store = DataStore.open(store_path)
@@ -188,9 +202,12 @@ def train(
     t_start = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
+        lr = epoch_lr(config, epoch)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
         tr = _epoch(net, data, data.train_idx, config, optimizer, rng)
         va = _epoch(net, data, data.val_idx, config, None, rng) if len(data.val_idx) else {}
-        row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0,
+        row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0, "lr": lr,
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),

@@ -126,6 +126,8 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
     train(synthetic_store, out, TrainConfig(epochs=2, batch_size=8, threads=1, model=model), progress=lambda _: None)
     net2, payload2 = load_checkpoint(last, kind=model)
     assert payload2["extra"]["epoch"] == 2 and len(payload2["extra"]["history"]) == 2
+    # Cosine schedule over 2 epochs: full rate, then half.
+    assert [row["lr"] for row in payload2["extra"]["history"]] == pytest.approx([1e-3, 5e-4])
     assert any(not torch.equal(before[k], v) for k, v in net2.state_dict().items())
     # The map picture is for the action field only (the baseline has no per-pixel pull).
     assert (out / "val_maps.png").exists() == (model == "action_field")
