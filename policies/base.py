@@ -59,8 +59,8 @@ def top_k_in_mask(score: np.ndarray, mask: np.ndarray, k: int, min_separation_px
     return picks
 
 
-def actions_from_field(fld: ActionField, mask: np.ndarray, k: int) -> list[PullAction]:
+def actions_from_field(fld: ActionField, mask: np.ndarray, k: int, min_separation_px: float = 3.0) -> list[PullAction]:
     return [
         PullAction(float(c), float(r), float(fld.theta_rad[r, c]), float(fld.distance_px[r, c]), float(fld.score[r, c]))
-        for r, c in top_k_in_mask(fld.score, mask, k)
+        for r, c in top_k_in_mask(fld.score, mask, k, min_separation_px)
     ]

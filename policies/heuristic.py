@@ -61,7 +61,9 @@ class HeuristicPolicy:
         equivalent_radius = np.sqrt(mask.sum() / np.pi)
         distance = np.clip(self.distance_fraction * equivalent_radius + (reach - extent[sector]) * 0.5, 5.0, self.max_distance_px)
         fld = ActionField(score, theta.astype(np.float32), distance.astype(np.float32))
-        candidates = actions_from_field(fld, band & mask, k)
+        # Alternatives a few percent of the image apart, so that when the best
+        # is refused (e.g. outside the arm's workspace) the next lies elsewhere.
+        candidates = actions_from_field(fld, band & mask, k, min_separation_px=max(3.0, w / 40))
         return PolicyDecision(candidates[0], candidates, fld, time.perf_counter() - t0)
 
 

@@ -158,3 +158,18 @@ def test_trial_on_a_users_outline_file(tmp_path):
     result = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=1))).run()
     assert result.actions == 1
     assert read_record(tmp_path / "t").start["garment"] == "apron"
+
+
+def test_heuristic_alternatives_lie_apart_so_a_refused_best_falls_through_elsewhere():
+    from drivers.types import CameraIntrinsics, Frame
+
+    mask = np.zeros((480, 640), bool)
+    mask[150:330, 200:440] = True
+    mask[150:200, 440:520] = True  # a sleeve sticking out
+    intr = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
+    frame = Frame(np.zeros((480, 640, 3), np.uint8), np.full((480, 640), 1.25, np.float32), intr, 0.0)
+    decision = HeuristicPolicy().act(frame, mask, k=20)
+    pts = np.array([[a.x_px, a.y_px] for a in decision.candidates])
+    assert len(pts) == 20 and all(mask[int(y), int(x)] for x, y in pts)
+    gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(len(pts)) * 1e9
+    assert gaps.min() >= 640 / 40
