@@ -21,6 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from drivers.errors import RobotAppError  # noqa: E402
 from drivers.types import PullCommand  # noqa: E402
 from drivers.ur_arm import URArm  # noqa: E402
 from mock_hardware.drivers import MockArm  # noqa: E402
@@ -39,6 +40,13 @@ def outward_pulls(cell, rng: np.random.Generator, n: int, distance_m: float) -> 
         out /= np.linalg.norm(out)
         pulls.append((verts[i] - 0.03 * out, out))
     return pulls
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def main() -> None:
@@ -65,24 +73,29 @@ def main() -> None:
             world = PullCommand(np.array([xy[0], xy[1], 0.0]), np.array([out[0], out[1], 0.0]), args.distance, args.press)
             base = PullCommand((np.linalg.inv(T_WORLD_BASE) @ np.array([xy[0], xy[1], 0.0, 1.0]))[:3], world.direction_base,
                                args.distance, args.press)
+            refused = ""
             for name, arm, command in (("mock", mock, world), ("ur", ur, base)):
                 cell.restore(start)
                 t0 = time.perf_counter()
-                result = arm.pull(command)
+                try:
+                    result = arm.pull(command)
+                except RobotAppError as exc:  # outside a workspace: compare only pulls both arms make
+                    refused = f"{name}: {exc}"
+                    break
                 row[f"{name}_delta"] = cell.coverage() - initial
                 row[f"{name}_slid_m"] = result.distance_slid_m
                 row[f"{name}_max_force_n"] = result.max_force_n
                 row[f"{name}_median_force_n"] = float(np.median(result.force_n)) if result.force_n.size else 0.0
                 row[f"{name}_wall_s"] = time.perf_counter() - t0
                 row[f"{name}_note"] = result.stop_reason
+            if refused:
+                print(f"seed {seed} pull {k}: skipped, {refused}", flush=True)
+                continue
             rows.append(row)
+            write_rows(args.out, rows)
             print(f"seed {seed} pull {k}: coverage change mock {row['mock_delta']:+.3f}  ur {row['ur_delta']:+.3f}   "
                   f"slid {row['mock_slid_m']:.3f} / {row['ur_slid_m']:.3f} m   peak force {row['mock_max_force_n']:.1f} / "
                   f"{row['ur_max_force_n']:.1f} N   wall {row['mock_wall_s']:.1f} / {row['ur_wall_s']:.1f} s", flush=True)
-    with args.out.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
     for name in ("mock", "ur"):
         deltas = [r[f"{name}_delta"] for r in rows]
         print(f"{name}: mean coverage change {statistics.mean(deltas):+.4f} (sd {statistics.stdev(deltas):.4f}), "
