@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.table_mapping import pixel_to_table
+from drivers.errors import ConfigError
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import CATEGORIES, catalogue_outline
@@ -135,14 +136,55 @@ def store_attrs(config: GenerationConfig) -> dict:
     }
 
 
+def _ray_worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
+    _init_worker()
+    return _worker(args)
+
+
+def _ray_results(todo: list[int], config: GenerationConfig, address: str, workers: int) -> Iterator[tuple[int, SceneRecord | None]]:
+    """Scenes on a Ray cluster (``address``, e.g. "auto" or "ray://head:10001"), or on a
+    Ray instance started here for ``address == "local"``; results as they finish.
+
+    Every node needs robot-app installed (``pip install -e .``) in the same
+    environment; the store is written here only, by this process.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--ray-address needs Ray: pip install 'ray>=2.40'") from None
+    if address == "local":
+        ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+    else:
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except (ConnectionError, ValueError, RuntimeError) as exc:  # unreachable, or ray:// without ray[client]
+            raise ConfigError(f"could not use the Ray cluster at {address!r} ({exc}); start one with `ray start --head`, "
+                              "check the address, or install ray[client] for ray:// addresses") from None
+    remote = ray.remote(num_cpus=1)(_ray_worker)
+    pending = [remote.remote((seed, config)) for seed in todo]
+    try:
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(finished[0])
+    finally:
+        for ref in pending:
+            ray.cancel(ref)
+        ray.shutdown()
+
+
 def generate(
     out: Path,
     seeds: Iterable[int],
     config: GenerationConfig,
     workers: int = 1,
     progress: Callable[[int, int, float], None] | None = None,
+    ray_address: str | None = None,
 ) -> DataStore:
-    """Generate scenes for ``seeds`` into ``out``, skipping those already there."""
+    """Generate scenes for ``seeds`` into ``out``, skipping those already there.
+
+    Each scene depends only on its seed, so the store's content does not
+    depend on how many workers (or which Ray nodes) made it.
+    """
     seeds = list(seeds)
     check_split(seeds, "train")
     store = DataStore.create_or_open(out, config.image_height, config.image_width, store_attrs(config))
@@ -150,9 +192,13 @@ def generate(
     todo = [s for s in seeds if s not in done]
     t0 = time.perf_counter()
     samples = 0
+    if progress is not None:
+        progress(len(seeds) - len(todo), 0, 0.0)  # the scenes already there
 
     def results() -> Iterator[tuple[int, SceneRecord | None]]:
-        if workers <= 1:
+        if ray_address:
+            yield from _ray_results(todo, config, ray_address, workers)
+        elif workers <= 1:
             for seed in todo:
                 yield _worker((seed, config))
         else:

@@ -8,7 +8,21 @@ so the card cannot drift from the run that made it.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
+
+# What `robot-app train` leaves beside its checkpoint that a reader of the card wants to see.
+TRAINING_FIGURES = ("labels.png", "loss_curves.png", "loss_curves.csv", "val_maps.png")
+
+
+def copy_training_figures(run_dir: Path, dest_dir: Path) -> list[Path]:
+    """Copy the training run's figures next to the shipped checkpoint; returns the copies."""
+    copies = []
+    for name in TRAINING_FIGURES:
+        if (Path(run_dir) / name).exists():
+            dest_dir.mkdir(parents=True, exist_ok=True)
+            copies.append(Path(shutil.copy2(Path(run_dir) / name, dest_dir / name)))
+    return copies
 
 
 def _training_section(extra: dict, network: dict) -> list[str]:
@@ -50,16 +64,20 @@ def _evaluation_section(eval_dirs: list[Path]) -> list[str]:
     return lines
 
 
-def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None) -> Path:
+def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None,
+                     figures: list[Path] | None = None) -> Path:
     extra = payload.get("extra", {})
+    path = Path(path)
+    figure_lines = [f"- `{f.relative_to(path.parent)}`" for f in figures or []]
     lines = [
         f"# Model card: `{checkpoint_name}`",
         "",
         f"Kind: {payload.get('kind', 'action_field')}; exported from `{extra.get('exported_from', '?')}` as fp16.",
         "",
         *_training_section(extra, payload.get("network", {})),
+        *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
+           "validation scenes):", "", *figure_lines, ""] if figure_lines else []),
         *(_evaluation_section(eval_dirs) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
     ]
-    path = Path(path)
     path.write_text("\n".join(lines))
     return path

@@ -194,8 +194,9 @@ def train(
         optimizer.load_state_dict(payload["optimizer"])  # after the move, so its state sits on the same device
     if (net.config.height, net.config.width) != (h, w):
         raise ValueError(f"network is {net.config.width}x{net.config.height} but the data is {w}x{h}")
+    write_label_histogram(out_dir / "labels.png", data.raw_labels, data.label, config.label)
     progress(
-        f"{len(data.raw_labels)} samples, {len(data.label)} after pruning; "
+        f"{len(data.raw_labels)} samples, {len(data.label)} after pruning (label distribution: {out_dir / 'labels.png'}); "
         f"{len(data.train_idx)} train / {len(data.val_idx)} validation (held-out scenes)"
     )
     rng = np.random.default_rng(config.seed + start_epoch)
@@ -230,6 +231,27 @@ def _jsonable(d):
     if isinstance(d, (list, tuple)):
         return [_jsonable(v) for v in d]
     return d
+
+
+def write_label_histogram(path: Path, raw: np.ndarray, kept: np.ndarray, label: str) -> None:
+    """The label distribution before and after pruning, for a person to check the pruning."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    lo, hi = np.percentile(raw, [0.5, 99.5]) if len(raw) else (0.0, 1.0)
+    bins = np.linspace(lo, hi, 61)
+    ax.hist(np.clip(raw, lo, hi), bins=bins, alpha=0.55, label=f"generated ({len(raw)})")
+    ax.hist(np.clip(kept, lo, hi), bins=bins, alpha=0.75, label=f"after pruning ({len(kept)})")
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_xlabel(label)
+    ax.set_ylabel("samples")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def write_curves(out_dir: Path, history: list[dict]) -> None:

@@ -149,6 +149,7 @@ def data_generate(
     pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
     hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 2,
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here with --workers CPUs.")] = None,
     width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
     height: Annotated[int, typer.Option(help="Policy image height, px.")] = 96,
     vertices: VerticesOpt = 400,
@@ -173,7 +174,8 @@ def data_generate(
         bar.update(n)
         bar.set_postfix(samples=samples, per_s=f"{samples / max(elapsed, 1e-9):.2f}")
 
-    store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress)
+    store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,
+                     ray_address=ray_address)
     bar.close()
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
@@ -461,14 +463,15 @@ def export_checkpoint(
 ) -> None:
     """Write a training checkpoint as a shipping one (fp16 weights, no optimizer state) and its model card."""
     from policies.checkpoint import load_checkpoint, save_checkpoint
-    from policies.model_card import write_model_card
+    from policies.model_card import copy_training_figures, write_model_card
 
     net, payload = load_checkpoint(source)
     extra = {k: v for k, v in payload["extra"].items()}
     extra["exported_from"] = str(source)
     save_checkpoint(dest, net, extra, half=True)
     try:
-        card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir)
+        figures = copy_training_figures(source.parent, dest.with_name(dest.stem + "_training"))
+        card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir, figures)
     except FileNotFoundError as exc:
         raise typer.BadParameter(str(exc), param_hint="--eval") from None
     typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}) and {card}")

@@ -103,3 +103,22 @@ def test_action_field_policy_picks_the_best_garment_pixel():
     best = decision.action
     assert np.isclose(best.score, maps["score"][int(best.y_px // 2), int(best.x_px // 2)])
     assert decision.field.score.shape == mask.shape
+
+
+def test_the_shipped_checkpoint_is_a_trained_fp16_model_that_acts_on_a_simulated_frame(hard_tshirt_snapshots):
+    from mock_hardware.drivers import MockCamera
+    from policies.action_field import DEFAULT_CHECKPOINT
+
+    assert DEFAULT_CHECKPOINT.stat().st_size < 60e6
+    payload = torch.load(DEFAULT_CHECKPOINT, map_location="cpu", weights_only=False)
+    assert payload["model"]["encoder.conv1.weight"].dtype == torch.float16 and "optimizer" not in payload
+    history = payload["extra"]["history"]
+    assert payload["extra"]["data"]["samples"] > 1000 and len(history) == payload["extra"]["epoch"] >= 5
+    assert history[-1]["val_total"] < history[0]["val_total"]  # it learned on held-out scenes
+    cell, snaps = hard_tshirt_snapshots
+    cell.restore(snaps[0])
+    with MockCamera(cell) as camera:
+        frame, mask = camera.capture(), camera.ground_truth_mask()
+    decision = ActionFieldPolicy.from_checkpoint().act(frame, mask, k=5)
+    assert len(decision.candidates) == 5
+    assert all(mask[int(round(a.y_px)), int(round(a.x_px))] for a in decision.candidates)

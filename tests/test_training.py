@@ -120,6 +120,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
     out = tmp_path / "run"
     last = train(synthetic_store, out, config, progress=lambda _: None)
     assert (out / "loss_curves.png").stat().st_size > 0 and (out / "loss_curves.csv").exists()
+    assert (out / "labels.png").stat().st_size > 0
     net, payload = load_checkpoint(last, kind=model)
     assert payload["extra"]["epoch"] == 1 and payload["extra"]["data"]["scenes"] == 6
     before = {k: v.clone() for k, v in net.state_dict().items()}
@@ -138,6 +139,8 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         export_checkpoint(source=last, dest=shipped, eval_dir=None)
         card = (tmp_path / "ship" / "action_field.md").read_text()
         assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
+        assert "`action_field_training/labels.png`" in card
+        assert (tmp_path / "ship" / "action_field_training" / "val_maps.png").exists()
         evaluated = tmp_path / "eval"
         evaluated.mkdir()
         (evaluated / "results.md").write_text("| policy | tshirt hard |\n| --- | --- |\n| action_field | 0.5 |")
@@ -166,3 +169,22 @@ def test_generation_labels_real_pulls_and_resumes(tmp_path):
     assert sorted(again.scene_seeds()) == [3, 4]  # seed 3 was not generated twice
     with pytest.raises(ConfigError, match="training seeds"):
         generate(tmp_path / "gen", [1_000_001], config)
+
+
+def test_generation_through_a_local_ray_instance_matches_the_local_workers(tmp_path):
+    config = GenerationConfig(categories=("towel",), hard_fraction=0.0, pulls_per_scene=2, vertices=200)
+    local = generate(tmp_path / "local", [5, 6], config, workers=1)
+    seen = []
+    remote = generate(tmp_path / "ray", [5, 6], config, workers=2, ray_address="local",
+                      progress=lambda n, samples, s: seen.append(n))
+    assert sorted(remote.scene_seeds()) == [5, 6] and sum(seen) == 2
+    # A scene depends only on its seed: the same labels whichever process made it.
+    by_seed = {}
+    for store in (local, remote):
+        scenes, samples = store.read_scenes(), store.read_samples()
+        for i, seed in enumerate(scenes["seed"]):
+            by_seed.setdefault(int(seed), []).append(np.sort(samples["coverage_delta"][samples["scene"] == i]))
+    for seed, (a, b) in by_seed.items():
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    with pytest.raises(ConfigError, match="could not use the Ray cluster"):
+        generate(tmp_path / "none", [7], config, ray_address="ray://127.0.0.1:1")
