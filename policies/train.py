@@ -21,8 +21,8 @@ import torch
 
 from policies.augment import augment
 from policies.checkpoint import load_checkpoint, save_checkpoint
-from policies.map_figure import write_map_figure
 from policies.losses import LossWeights, action_field_loss
+from policies.map_figure import write_map_figure
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
 from policies.store import DataStore
