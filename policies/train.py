@@ -200,6 +200,8 @@ def train(
         f"{len(data.train_idx)} train / {len(data.val_idx)} validation (held-out scenes)"
     )
     rng = np.random.default_rng(config.seed + start_epoch)
+    # The same 4 held-out scenes every epoch, so the pictures compare (the baseline has no per-pixel pull).
+    map_scenes = np.unique(data.scene[data.val_idx])[:4] if config.model == "action_field" else np.zeros(0, int)
     t_start = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
@@ -216,9 +218,8 @@ def train(
                           "scenes": int(store.n_scenes)}}
         save_checkpoint(last, net, extra, optimizer=optimizer)
         write_curves(out_dir, history)
-        if config.model == "action_field" and len(data.val_idx):
-            scenes = np.unique(data.scene[data.val_idx])[:4]
-            write_map_figure(net, data.rgb[scenes], data.mask[scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
+        if len(map_scenes):
+            write_map_figure(net, data.rgb[map_scenes], data.mask[map_scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
         progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}  "
                  f"({row['seconds']:.0f} s)")
     progress(f"trained in {time.perf_counter() - t_start:.0f} s")
