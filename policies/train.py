@@ -54,6 +54,11 @@ class TrainConfig:
     score_scale: float = 10.0
     # Random turns of the scene about the garment (with the pull); mirrors are always on.
     rotations: bool = True
+    # One forward pass per image for all of its labelled pulls (the action
+    # field scores every pixel, so each pull supervises only its own disk):
+    # an epoch then costs one pass per scene, not per sample. batch_size
+    # counts images then. The spatial-action-map baseline always goes per sample.
+    group_by_scene: bool = True
     threads: int = 2
     seed: int = 0
     loss: LossWeights = field(default_factory=LossWeights)
@@ -94,6 +99,43 @@ class TrainingData:
         self.train_idx = np.flatnonzero(~is_val)
         self.val_idx = np.flatnonzero(is_val)
 
+    def groups(self, idx: np.ndarray) -> list[np.ndarray]:
+        """``idx`` split into one array per scene, in scene order."""
+        idx = np.asarray(idx)
+        order = idx[np.argsort(self.scene[idx], kind="stable")]
+        cuts = np.flatnonzero(np.diff(self.scene[order])) + 1
+        return np.split(order, cuts) if len(order) else []
+
+    def scene_batch(self, groups: list[np.ndarray], rng: np.random.Generator | None, score_scale: float,
+                    rotations: bool = True) -> dict[str, torch.Tensor]:
+        """One augmented copy of each group's image, and every pull of it.
+
+        ``image`` maps each pull to its image, so the network runs once per
+        image and its maps are gathered per pull; the labels' geometry
+        follows that image's own mirror and turn.
+        """
+        rgbs, masks, actions, labels, image = [], [], [], [], []
+        for j, g in enumerate(groups):
+            scene = int(self.scene[g[0]])
+            rgb, mask, action = self.rgb[scene], self.mask[scene], self.action[g].copy()
+            if rng is not None:
+                rgb, mask, action = augment(rgb, mask, action, rng, rotations)
+                gain = rng.uniform(0.8, 1.2, size=(1, 1, 3)) * rng.uniform(0.85, 1.15)
+                rgb = np.clip(rgb.astype(np.float32) * gain, 0, 255)
+            rgbs.append(rgb)
+            masks.append(mask)
+            actions.append(action)
+            labels.append(self.label[g] * score_scale)
+            image.append(np.full(len(g), j))
+        image_idx = torch.from_numpy(np.concatenate(image))
+        return {
+            "rgb": torch.from_numpy(np.stack(rgbs).astype(np.float32)).permute(0, 3, 1, 2),
+            "mask": torch.from_numpy(np.stack(masks))[image_idx],
+            "action": torch.from_numpy(np.concatenate(actions).astype(np.float32)),
+            "label": torch.from_numpy(np.concatenate(labels).astype(np.float32)),
+            "image": image_idx,
+        }
+
     def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float,
               rotations: bool = True) -> dict[str, torch.Tensor]:
         rgb = self.rgb[self.scene[idx]].copy()
@@ -130,10 +172,16 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
     net.train(training)
     sums: dict[str, float] = {}
     batches = 0
-    order = rng.permutation(idx) if training else idx
+    grouped = config.group_by_scene and config.model == "action_field"
+    units: list = data.groups(idx) if grouped else list(idx)
+    order = rng.permutation(len(units)) if training else np.arange(len(units))
     for start in range(0, len(order), config.batch_size):
-        b = data.batch(order[start : start + config.batch_size], rng if training else None, config.score_scale,
-                       config.rotations)
+        chosen = order[start : start + config.batch_size]
+        aug_rng = rng if training else None
+        if grouped:
+            b = data.scene_batch([units[i] for i in chosen], aug_rng, config.score_scale, config.rotations)
+        else:
+            b = data.batch(np.asarray(units)[chosen], aug_rng, config.score_scale, config.rotations)
         device = next(net.parameters()).device
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
@@ -142,6 +190,8 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
                                                 config.loss.lambda_b)
             else:
                 out = net(b["rgb"])
+                if grouped:
+                    out = {k: v[b["image"]] for k, v in out.items()}
                 terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss)
         if training:
             optimizer.zero_grad()

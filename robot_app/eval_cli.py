@@ -20,7 +20,7 @@ def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
 
 def eval_cmd(
     out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("eval/default"),
-    policies: Annotated[str, typer.Option(help="Comma-separated: action_field, heuristic, random.")] = "action_field,heuristic,random",
+    policies: Annotated[str, typer.Option(help="Comma-separated: action_field, spatial_action_map, heuristic, random.")] = "action_field,heuristic,random",
     categories: Annotated[str, typer.Option(help="Comma-separated garment categories.")] = "long_sleeve,tshirt",
     difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
     scenes: Annotated[int, typer.Option(help="Scenes per category and difficulty.")] = 30,
@@ -29,6 +29,8 @@ def eval_cmd(
     plateau_actions: Annotated[int, typer.Option(help="Stop a trial after this many actions without gain (0: never).")] = 3,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
+    sam_checkpoint: Annotated[Optional[Path], typer.Option(
+        help="Spatial-action-map checkpoint (default: policies/checkpoints/spatial_action_map.pt).")] = None,
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
     from tqdm import tqdm
@@ -42,12 +44,15 @@ def eval_cmd(
         categories=_names(categories, tuple(CATEGORIES), "category"),
         difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
         scenes=scenes, first_seed=first_seed, max_actions=max_actions, plateau_actions=plateau_actions,
-        checkpoint=str(checkpoint) if checkpoint else None, workers=workers,
+        checkpoint=str(checkpoint) if checkpoint else None,
+        sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
     )
-    if "action_field" in config.policies:
-        from robot_app.trial_setup import make_policy
+    from robot_app.trial_setup import make_policy
+    from trials.evaluation import checkpoint_path
 
-        make_policy("action_field", 0, checkpoint)  # a missing checkpoint fails here, before any scene runs
+    for name in ("action_field", "spatial_action_map"):
+        if name in config.policies:
+            make_policy(name, 0, checkpoint_path(name, config))  # a missing checkpoint fails here, before any scene runs
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:

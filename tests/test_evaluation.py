@@ -53,3 +53,35 @@ def test_summary_carries_the_last_coverage_of_a_trial_that_stopped_early():
 def test_an_unreadable_results_line_is_skipped(tmp_path):
     (tmp_path / RESULTS_NAME).write_text('{"policy": "a"}\n{"poli')
     assert read_results(tmp_path) == [{"policy": "a"}]
+
+
+def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
+    from trials.evaluation import check_resumable
+
+    config = EvalConfig(policies=("action_field", "heuristic"), max_actions=10)
+    (tmp_path / RESULTS_NAME).write_text(json.dumps(
+        {"policy": "action_field", "category": "tshirt", "difficulty": "hard", "seed": 1, "coverages": [0.4, 0.5]}) + "\n")
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "weights": {"action_field": "aaaa"}}))
+    check_resumable(tmp_path, config, {"action_field": "aaaa"})  # the same weights: fine
+    with pytest.raises(ConfigError, match="other weights"):
+        check_resumable(tmp_path, config, {"action_field": "bbbb"})
+    with pytest.raises(ConfigError, match="max_actions=10, not 5"):
+        check_resumable(tmp_path, EvalConfig(policies=("heuristic",), max_actions=5), {})
+    # New weights for a policy with no results yet are fine.
+    check_resumable(tmp_path, config, {"spatial_action_map": "cccc"})
+
+
+def test_eval_writes_the_weights_it_used(tmp_path):
+    config = EvalConfig(policies=("heuristic",), categories=("towel",), difficulties=("easy",), scenes=1,
+                        max_actions=1, plateau_actions=0, workers=1)
+    evaluate(tmp_path, config)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert saved["max_actions"] == 1 and saved["weights"] == {}
+    with pytest.raises(ConfigError, match="max_actions=1, not 2"):
+        evaluate(tmp_path, EvalConfig(**{**saved_config(config), "max_actions": 2}))
+
+
+def saved_config(config: EvalConfig) -> dict:
+    from dataclasses import asdict
+
+    return asdict(config)

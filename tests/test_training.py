@@ -107,6 +107,54 @@ def test_a_turn_moves_the_pull_start_and_end_with_the_image():
     assert (xs.max() - xs.min() + 1, ys.max() - ys.min() + 1) in {(40, 48), (41, 48), (40, 49), (41, 49)}
 
 
+def test_a_turn_of_several_pulls_moves_each_as_a_turn_of_one_does():
+    mask = np.zeros((96, 128), bool)
+    mask[28:68, 40:88] = True
+    rgb = np.zeros((96, 128, 3), np.uint8)
+    pulls = np.array([[70.0, 40.0, 0.3, 12.0], [50.0, 60.0, -2.0, 20.0], [80.0, 30.0, 3.0, 5.0]], np.float32)
+    _, _, together = rotate(rgb, mask, pulls, 1.1)
+    for i in range(len(pulls)):
+        _, _, alone = rotate(rgb, mask, pulls[i], 1.1)
+        np.testing.assert_allclose(together[i], alone, atol=1e-5)
+
+
+def test_one_pass_per_image_gives_the_per_sample_loss(synthetic_store):
+    # Without augmentation the grouped batch must see exactly the samples,
+    # labels and images that the per-sample batches do.
+    from policies.losses import action_field_loss
+    from policies.network import ActionFieldNet, NetworkConfig
+
+    data = TrainingData(DataStore.open(synthetic_store), TrainConfig())
+    idx = data.train_idx
+    groups = data.groups(idx)
+    assert sorted(np.concatenate(groups).tolist()) == sorted(idx.tolist())
+    assert all(len(set(data.scene[g].tolist())) == 1 for g in groups)
+    torch.manual_seed(0)
+    net = ActionFieldNet(NetworkConfig(width=128, height=96)).eval()
+    grouped = data.scene_batch(groups, None, 10.0)
+    assert grouped["rgb"].shape[0] == len(groups) and grouped["action"].shape[0] == len(idx)
+    order = np.concatenate(groups)
+    plain = data.batch(order, None, 10.0)
+    with torch.no_grad():
+        out_g = {k: v[grouped["image"]] for k, v in net(grouped["rgb"]).items()}
+        loss_g = action_field_loss(out_g, grouped["mask"], grouped["action"], grouped["label"], net.config.d_base_px)
+        loss_p = action_field_loss(net(plain["rgb"]), plain["mask"], plain["action"], plain["label"], net.config.d_base_px)
+    for key in ("L_a", "L_b", "L_angle", "L_distance", "total"):
+        assert float(loss_g[key]) == pytest.approx(float(loss_p[key]), rel=1e-4), key
+
+
+def test_an_augmented_image_carries_all_of_its_pulls_along(synthetic_store):
+    data = TrainingData(DataStore.open(synthetic_store), TrainConfig())
+    groups = data.groups(data.train_idx)[:3]
+    b = data.scene_batch(groups, np.random.default_rng(5), 1.0)
+    for i, g in enumerate(np.concatenate(groups)):
+        x, y = b["action"][i, :2].numpy()
+        # Every pull still starts on its own (augmented) image's garment.
+        assert bool(b["mask"][i, int(round(y)), int(round(x))])
+        assert float(b["label"][i]) == pytest.approx(float(data.label[g]))
+        assert float(b["action"][i, 3]) == pytest.approx(float(data.action[g, 3]))
+
+
 def test_a_turn_that_pushes_the_garment_out_of_view_is_not_used():
     mask = np.zeros((96, 128), bool)
     mask[2:94, 10:120] = True  # fills the view: any large turn cuts it

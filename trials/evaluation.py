@@ -4,11 +4,14 @@ A scene is (category, difficulty, seed) with seeds from the evaluation
 split (never used for training). It is crumpled once and every policy
 starts from that same state. Each finished (scene, policy) trial is
 appended to ``results.jsonl`` at once, so an interrupted run keeps what it
-finished and a rerun with the same folder resumes.
+finished and a rerun with the same folder resumes. A folder only resumes
+with the settings and the network weights (by content, not by path) it was
+started with, so that one table never mixes two models.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -35,7 +38,8 @@ class EvalConfig:
     plateau_actions: int = 3
     plateau_epsilon: float = 0.01
     vertices: int = 400
-    checkpoint: str | None = None
+    checkpoint: str | None = None  # action field; None: the shipped one
+    sam_checkpoint: str | None = None  # spatial-action-map baseline; None: its default path
     workers: int = 2
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
@@ -64,13 +68,64 @@ def read_results(out: Path) -> list[dict]:
 _POLICIES: dict[str, object] = {}
 
 
-def _policy(name: str, seed: int, checkpoint: str | None):
+# Settings that change a trial's outcome; a folder resumes only with the same ones.
+_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "vertices")
+
+
+def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
+    """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
+    if name == "action_field":
+        from policies.action_field import DEFAULT_CHECKPOINT
+
+        return Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT
+    if name == "spatial_action_map":
+        from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT
+
+        return Path(config.sam_checkpoint) if config.sam_checkpoint else DEFAULT_SAM_CHECKPOINT
+    return None
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def weights_ids(config: EvalConfig) -> dict[str, str]:
+    """Content hash of each learned policy's weights, by policy name."""
+    ids = {}
+    for name in config.policies:
+        path = checkpoint_path(name, config)
+        if path is not None and path.exists():
+            ids[name] = _sha256(path)[:16]
+    return ids
+
+
+def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> None:
+    """Refuse to add trials to a folder made with other settings or other weights."""
+    from drivers.errors import ConfigError
+
+    path = Path(out) / "config.json"
+    if not path.exists() or not read_results(out):
+        return
+    before = json.loads(path.read_text())
+    for key in _OUTCOME_KEYS:
+        if key in before and before[key] != getattr(config, key):
+            raise ConfigError(f"{out} holds results made with {key}={before[key]}, not {getattr(config, key)}; "
+                              "rerun with those settings or choose another --out")
+    done = {r["policy"] for r in read_results(out) if "coverages" in r}
+    for name, digest in weights.items():
+        old = before.get("weights", {}).get(name)
+        if name in done and old is not None and old != digest:
+            raise ConfigError(f"{out} holds {name} results of other weights (sha256 {old}, now {digest}); "
+                              "choose another --out for this checkpoint")
+
+
+def _policy(name: str, seed: int, config: EvalConfig):
     from robot_app.trial_setup import make_policy
 
     if name == "random":
         return make_policy(name, seed)  # its own stream per scene, reproducible
     if name not in _POLICIES:
-        _POLICIES[name] = make_policy(name, seed, Path(checkpoint) if checkpoint else None)
+        _POLICIES[name] = make_policy(name, seed, checkpoint_path(name, config))
     return _POLICIES[name]
 
 
@@ -92,7 +147,7 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     for name in todo:
         cell.restore(start)
         folder = trials_dir / f"{category}_{difficulty}_{seed}_{name}"
-        runner = runner_on_cell(cell, setup, _policy(name, seed, config.checkpoint), folder,
+        runner = runner_on_cell(cell, setup, _policy(name, seed, config), folder,
                                 TrialConfig(stop=stop, rerun=False), echo=lambda _: None)
         row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
         try:
@@ -121,7 +176,12 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     """Run what is not yet in ``out`` and return every row there."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(config), indent=2))
+    weights = weights_ids(config)
+    check_resumable(out, config, weights)
+    previous = json.loads((out / "config.json").read_text()) if (out / "config.json").exists() else {}
+    # Keep the hashes of policies run before but not named this time.
+    weights = {**previous.get("weights", {}), **weights}
+    (out / "config.json").write_text(json.dumps({**asdict(config), "weights": weights}, indent=2))
     done = {_key(r) for r in read_results(out) if "coverages" in r}
     jobs = []
     for job in config.scene_jobs():
