@@ -85,3 +85,23 @@ def saved_config(config: EvalConfig) -> dict:
     from dataclasses import asdict
 
     return asdict(config)
+
+
+def test_paper_tables_put_each_cell_where_the_paper_has_it():
+    from trials.evaluation import paper_tables
+
+    rows = []
+    for seed, cov in ((1, 0.6), (2, 0.8)):
+        rows.append({"policy": "heuristic", "category": "towel", "difficulty": "easy", "seed": seed,
+                     "coverages": [0.5, cov], "decision_ms": [4.0]})
+        rows.append({"policy": "heuristic", "category": "skirt", "difficulty": "hard", "seed": seed,
+                     "coverages": [0.4, cov - 0.1], "decision_ms": [6.0]})
+    config = EvalConfig(policies=("heuristic",), categories=("towel", "skirt"), difficulties=("hard", "easy"), max_actions=1)
+    text = paper_tables(summarize(rows, config), config)
+    table_1, table_2 = text.split("Table II")
+    row_1 = next(line for line in table_1.splitlines() if line.startswith("| heuristic"))
+    # long_sleeve hard, long_sleeve easy, towel hard: not run; towel easy: mean 0.7 of 2 scenes.
+    assert row_1.split(" | ")[1:5] == ["—", "—", "—", "0.700 ± 0.100 (n=2)"]
+    row_2 = next(line for line in table_2.splitlines() if line.startswith("| heuristic"))
+    assert row_2.split(" | ")[2] == "0.600 ± 0.100 (n=2)"  # skirt is the second column
+    assert "| action field (paper) | 0.854 | 0.989 | 0.944 | — | 22.6 |" in table_1

@@ -292,6 +292,57 @@ def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
     return "\n".join(lines)
 
 
+# The paper's simulation results (SPEC section 5), final coverage, for reading side by side.
+PAPER_TABLE_I = {
+    "FlingBot (paper)": {("long_sleeve", "hard"): 0.788, ("long_sleeve", "easy"): 0.920, ("towel", "hard"): 0.893},
+    "Cloth Funnels (paper)": {("long_sleeve", "hard"): 0.792, ("long_sleeve", "easy"): 0.932, ("towel", "hard"): 0.921},
+    "action field (paper)": {("long_sleeve", "hard"): 0.854, ("long_sleeve", "easy"): 0.989, ("towel", "hard"): 0.944},
+}
+PAPER_TIME_MS = {"FlingBot (paper)": 47.3, "Cloth Funnels (paper)": 186.0, "action field (paper)": 22.6}
+PAPER_TABLE_II = {"action field (paper)": {"pants": 0.855, "skirt": 0.915, "dress": 0.917, "jumpsuit": 0.857}}
+TABLE_I_TASKS = (("long_sleeve", "hard"), ("long_sleeve", "easy"), ("towel", "hard"), ("towel", "easy"))
+TABLE_II_CATEGORIES = ("pants", "skirt", "dress", "jumpsuit", "tshirt")
+
+
+def paper_tables(summaries: list[CellSummary], config: EvalConfig) -> str:
+    """The paper's Table I (long sleeves hard/easy, rectangular cloth) and Table II (other categories, hard).
+
+    Final coverage, mean ± s.e.; the paper's own figures are rows of their
+    own (a different simulator and GPU), not a like-for-like comparison.
+    """
+    by = {(s.policy, s.category, s.difficulty): s for s in summaries}
+
+    def cell(policy: str, category: str, difficulty: str) -> str:
+        s = by.get((policy, category, difficulty))
+        return f"{s.final:.3f} ± {s.final_se:.3f} (n={s.n})" if s is not None and s.n else "—"
+
+    def decision(policy: str, tasks: list[tuple[str, str]]) -> str:
+        times = [by[(policy, c, d)].decision_ms for c, d in tasks if (policy, c, d) in by and by[(policy, c, d)].n]
+        return f"{np.nanmean(times):.1f}" if times else "—"
+
+    lines = ["Table I: smoothing, trained on long sleeves; final coverage (≤ "
+             f"{config.max_actions} actions), mean ± s.e.", ""]
+    t1 = list(TABLE_I_TASKS)
+    lines.append("| method | " + " | ".join(f"{c} {d}" for c, d in t1) + " | decision ms |")
+    lines.append("|" + " --- |" * (len(t1) + 2))
+    for policy in config.policies:
+        lines.append(f"| {policy} | " + " | ".join(cell(policy, c, d) for c, d in t1) + f" | {decision(policy, t1)} |")
+    for name, figures in PAPER_TABLE_I.items():
+        lines.append(f"| {name} | " + " | ".join(f"{figures[t]:.3f}" if t in figures else "—" for t in t1)
+                     + f" | {PAPER_TIME_MS[name]} |")
+    lines += ["", "Table II: generalisation, trained on long sleeves, hard crumple; final coverage, mean ± s.e.", ""]
+    t2 = [(c, "hard") for c in TABLE_II_CATEGORIES]
+    lines.append("| method | " + " | ".join(c for c, _ in t2) + " | decision ms |")
+    lines.append("|" + " --- |" * (len(t2) + 2))
+    for policy in config.policies:
+        lines.append(f"| {policy} | " + " | ".join(cell(policy, c, d) for c, d in t2) + f" | {decision(policy, t2)} |")
+    for name, figures in PAPER_TABLE_II.items():
+        lines.append(f"| {name} | " + " | ".join(f"{figures[c]:.3f}" if c in figures else "—" for c, _ in t2) + " | — |")
+    lines += ["", "The paper's rows come from its own simulator and an A6000 GPU (SPEC section 5); "
+              "this machine's rows from this cell, seeds of the evaluation split, coverage from the segmented image."]
+    return "\n".join(lines)
+
+
 def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]:
     import csv
 
@@ -299,6 +350,8 @@ def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]
     summaries = summarize(rows, config)
     md = out / "results.md"
     md.write_text(markdown_table(summaries, config) + "\n")
+    tables = out / "paper_tables.md"
+    tables.write_text(paper_tables(summaries, config) + "\n")
     (out / "results.json").write_text(json.dumps([asdict(s) for s in summaries], indent=2))
     with (out / "results.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
@@ -309,7 +362,7 @@ def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]
                              f"{s.after_3_se:.4f}", f"{s.final:.4f}", f"{s.final_se:.4f}", f"{s.decision_ms:.2f}", s.errors])
     plot = out / "coverage_vs_step.png"
     _plot(summaries, config, plot)
-    return [md, out / "results.csv", out / "results.json", plot]
+    return [md, tables, out / "results.csv", out / "results.json", plot]
 
 
 def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
