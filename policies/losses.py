@@ -29,6 +29,10 @@ class LossWeights:
     lambda_s: float = 0.0  # 0 for smoothing, 25 for alignment
     radius_px: int = 3
     mask_mean: bool = True  # mean over the mask's pixels, not the whole image (see the module note)
+    # "label": the angle and distance terms weigh each pull by its (non-negative)
+    # score label, so the field imitates the pulls that helped most rather than the
+    # average helpful one; "none": every kept pull the same (the paper's text).
+    action_weighting: str = "none"
 
 
 def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:
@@ -53,9 +57,11 @@ def _masked_mean(per_pixel: torch.Tensor, mask: torch.Tensor, mask_mean: bool) -
 
 
 def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor | float, mask: torch.Tensor, mask_mean: bool) -> torch.Tensor:
+    """SmoothL1 on the mask's support; a non-binary mask weighs the pixels of that support."""
     if not torch.is_tensor(target):
         target = torch.full_like(pred, float(target))
-    return _masked_mean(F.smooth_l1_loss(pred * mask, target * mask, reduction="none"), mask, mask_mean)
+    support = (mask > 0).to(pred.dtype)
+    return _masked_mean(F.smooth_l1_loss(pred * support, target * support, reduction="none"), mask, mask_mean)
 
 
 def forward_warp(mask: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
@@ -84,6 +90,16 @@ def forward_warp(mask: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor) -> torc
     return out.view(B, H, W)
 
 
+def _pull_weights(score_label: torch.Tensor, mode: str) -> torch.Tensor:
+    """Per-pull weight of the angle and distance terms, mean 1 over the batch."""
+    if mode == "none":
+        return torch.ones_like(score_label)
+    if mode == "label":
+        w = score_label.clamp(min=0.0)
+        return w / w.mean() if float(w.sum()) > 0 else torch.ones_like(score_label)
+    raise ValueError(f"unknown action_weighting {mode!r}; use none or label")
+
+
 def action_field_loss(
     out: dict[str, torch.Tensor],
     garment: torch.Tensor,
@@ -108,10 +124,11 @@ def action_field_loss(
     mm = weights.mask_mean
     l_a = _masked_smooth_l1(out["score"], gt_s, m_e, mm)
     l_b = _masked_smooth_l1(out["score"], -1.0, m_b, mm)
-    l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_e, mm)
-    l_cos = _masked_smooth_l1(out["cos"], torch.cos(theta), m_e, mm)
-    l_p = _masked_mean(((out["sin"] ** 2 + out["cos"] ** 2) - 1.0) ** 2, m_e, mm)
-    l_d = _masked_smooth_l1(out["distance_px"] / d_base_px, gt_d, m_e, mm)
+    m_act = m_e * _pull_weights(score_label, weights.action_weighting).view(-1, 1, 1)
+    l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_act, mm)
+    l_cos = _masked_smooth_l1(out["cos"], torch.cos(theta), m_act, mm)
+    l_p = _masked_mean(((out["sin"] ** 2 + out["cos"] ** 2) - 1.0) ** 2, m_act, mm)
+    l_d = _masked_smooth_l1(out["distance_px"] / d_base_px, gt_d, m_act, mm)
     l_score = l_a + weights.lambda_b * l_b
     l_angle = l_sin + l_cos + weights.lambda_p * l_p
     total = l_score + weights.lambda_a * l_angle + weights.lambda_d * l_d

@@ -1,5 +1,6 @@
 import math
 
+import pytest
 import numpy as np
 import torch
 
@@ -113,3 +114,24 @@ def test_warp_gradient_matches_finite_differences():
     dx = (torch.rand(1, 6, 6, dtype=torch.double) * 0.6 + 0.2).requires_grad_()
     dy = (torch.rand(1, 6, 6, dtype=torch.double) * 0.6 + 0.2).requires_grad_()
     assert torch.autograd.gradcheck(lambda a, b: forward_warp(mask, a, b), (dx, dy), eps=1e-6, atol=1e-5)
+
+
+def test_label_weighting_lets_the_better_pull_steer_the_field():
+    # Two pulls on one pixel's disk in opposite directions; the field points
+    # along +x. Unweighted both count the same; weighted by label the +x pull
+    # (label 0.3) outweighs the -x one (label 0.1) and the loss is smaller.
+    H = W = 9
+    garment = torch.ones(2, H, W)
+    out = {"score": torch.zeros(2, H, W), "sin": torch.zeros(2, H, W), "cos": torch.ones(2, H, W),
+           "distance_px": torch.full((2, H, W), 10.0)}
+    action = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi, 10.0]])
+    label = torch.tensor([0.3, 0.1])
+    plain = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1))
+    weighted = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1, action_weighting="label"))
+    # cos term per pixel: 0 for the +x pull, SmoothL1(2) = 1.5 for the -x one.
+    assert float(plain["L_cos"]) == pytest.approx(0.75)
+    assert float(weighted["L_cos"]) == pytest.approx(1.5 * 0.1 / 0.4)
+    # The score terms do not change.
+    assert float(weighted["L_a"]) == pytest.approx(float(plain["L_a"]))
+    with pytest.raises(ValueError, match="action_weighting"):
+        action_field_loss(out, garment, action, label, 10.0, LossWeights(action_weighting="best"))
