@@ -27,6 +27,33 @@ def predict_maps(net: ActionFieldNet, rgb: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def edge_outwardness(maps: dict[str, np.ndarray], mask: np.ndarray, band_px: float = 4.0) -> float:
+    """Mean cosine between the predicted pull and the outward direction, on the garment's rim.
+
+    Outward means away from the mask's centroid. A diagnostic of whether the
+    field has learned the basic structure of smoothing (in the training
+    data an outward pull gains coverage three times as often as an inward
+    one): a field that points one way everywhere scores near 0, a field
+    pointing straight out 1. Not a training target.
+    """
+    import cv2
+
+    values = []
+    for i in range(len(mask)):
+        m = mask[i].astype(bool)
+        if not m.any():
+            continue
+        ys, xs = np.nonzero(m)
+        cx, cy = xs.mean(), ys.mean()
+        inner = cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, 5)
+        yy, xx = np.nonzero(m & (inner <= band_px))
+        radial = np.stack([xx - cx, yy - cy], 1)
+        radial /= np.linalg.norm(radial, axis=1, keepdims=True) + 1e-9
+        theta = np.arctan2(maps["sin"][i][yy, xx], maps["cos"][i][yy, xx])
+        values.append(float((radial[:, 0] * np.cos(theta) + radial[:, 1] * np.sin(theta)).mean()))
+    return float(np.mean(values)) if values else float("nan")
+
+
 def write_map_figure(net: ActionFieldNet, rgb: np.ndarray, mask: np.ndarray, path: Path, title: str = "") -> None:
     import matplotlib
 

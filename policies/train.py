@@ -22,7 +22,7 @@ import torch
 from policies.augment import augment
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import LossWeights, action_field_loss
-from policies.map_figure import write_map_figure
+from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
 from policies.store import DataStore
@@ -252,6 +252,8 @@ def train(
     rng = np.random.default_rng(config.seed + start_epoch)
     # The same 4 held-out scenes every epoch, so the pictures compare (the baseline has no per-pixel pull).
     map_scenes = np.unique(data.scene[data.val_idx])[:4] if config.model == "action_field" else np.zeros(0, int)
+    # The field's outwardness on the rim of up to 32 held-out scenes: a diagnostic (policies/map_figure.py).
+    rim_scenes = np.unique(data.scene[data.val_idx])[:32] if config.model == "action_field" else np.zeros(0, int)
     t_start = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
@@ -262,6 +264,8 @@ def train(
         va = _epoch(net, data, data.val_idx, config, None, rng) if len(data.val_idx) else {}
         row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0, "lr": lr,
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
+        if len(rim_scenes):
+            row["val_edge_outwardness"] = edge_outwardness(predict_maps(net, data.rgb[rim_scenes]), data.mask[rim_scenes])
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
@@ -270,7 +274,8 @@ def train(
         write_curves(out_dir, history)
         if len(map_scenes):
             write_map_figure(net, data.rgb[map_scenes], data.mask[map_scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
-        progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}  "
+        rim = f"  rim outwardness {row['val_edge_outwardness']:+.2f}" if "val_edge_outwardness" in row else ""
+        progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}{rim}  "
                  f"({row['seconds']:.0f} s)")
     progress(f"trained in {time.perf_counter() - t_start:.0f} s")
     return last
@@ -316,8 +321,14 @@ def write_curves(out_dir: Path, history: list[dict]) -> None:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(history)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    rim = "val_edge_outwardness" in keys
+    fig, axes = plt.subplots(1, 4 if rim else 3, figsize=(17 if rim else 13, 3.6))
     epochs = [r["epoch"] for r in history]
+    if rim:
+        axes[3].plot(epochs, [r.get("val_edge_outwardness", np.nan) for r in history], color="tab:green")
+        axes[3].set_title("pull field outwardness on the rim (val)")
+        axes[3].set_xlabel("epoch")
+        axes[3].set_ylim(-1, 1)
     for ax, term in zip(axes, ("total", "L_a", "L_angle")):
         for split in ("train", "val"):
             key = f"{split}_{term}"

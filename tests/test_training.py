@@ -236,3 +236,19 @@ def test_generation_through_a_local_ray_instance_matches_the_local_workers(tmp_p
         np.testing.assert_allclose(a, b, atol=1e-6)
     with pytest.raises(ConfigError, match="could not use the Ray cluster"):
         generate(tmp_path / "none", [7], config, ray_address="ray://127.0.0.1:1")
+
+
+def test_rim_outwardness_tells_an_outward_field_from_a_constant_one():
+    from policies.map_figure import edge_outwardness
+
+    H, W = 40, 40
+    mask = np.zeros((1, H, W), bool)
+    mask[0, 10:30, 10:30] = True
+    ys, xs = np.mgrid[0:H, 0:W].astype(float)
+    out_angle = np.arctan2(ys - 19.5, xs - 19.5)[None]
+    outward = {"sin": np.sin(out_angle), "cos": np.cos(out_angle)}
+    inward = {"sin": -np.sin(out_angle), "cos": -np.cos(out_angle)}
+    constant = {"sin": np.ones((1, H, W)), "cos": np.zeros((1, H, W))}
+    assert edge_outwardness(outward, mask) == pytest.approx(1.0, abs=1e-6)
+    assert edge_outwardness(inward, mask) == pytest.approx(-1.0, abs=1e-6)
+    assert abs(edge_outwardness(constant, mask)) < 0.05
