@@ -33,6 +33,14 @@ class LossWeights:
     # score label, so the field imitates the pulls that helped most rather than the
     # average helpful one; "none": every kept pull the same (the paper's text).
     action_weighting: str = "none"
+    # "field": the score term weighs each pull by how closely it agrees with the
+    # direction the field itself predicts at its start (cos^2 of the angle
+    # between them, 0 beyond 90 degrees; the prediction is not differentiated),
+    # so the score estimates the gain of the pull the policy would make there,
+    # not of a random one. Meant with negatives kept (prune.drop_negative =
+    # false): a proposed pull that hurts must be able to score low.
+    # "none": every pull the same (the paper's text).
+    score_weighting: str = "none"
 
 
 def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:
@@ -100,6 +108,21 @@ def _pull_weights(score_label: torch.Tensor, mode: str) -> torch.Tensor:
     raise ValueError(f"unknown action_weighting {mode!r}; use none or label")
 
 
+def _agreement_weights(out: dict[str, torch.Tensor], action: torch.Tensor, mode: str) -> torch.Tensor:
+    """Per-pull weight of the score term: agreement of the pull with the predicted field."""
+    if mode == "none":
+        return torch.ones(len(action), device=action.device)
+    if mode != "field":
+        raise ValueError(f"unknown score_weighting {mode!r}; use none or field")
+    B, H, W = out["sin"].shape
+    rows = action[:, 1].round().long().clamp(0, H - 1)
+    cols = action[:, 0].round().long().clamp(0, W - 1)
+    batch = torch.arange(B, device=action.device)
+    with torch.no_grad():
+        pred = torch.atan2(out["sin"][batch, rows, cols], out["cos"][batch, rows, cols])
+        return torch.cos(action[:, 2] - pred).clamp(min=0.0) ** 2
+
+
 def action_field_loss(
     out: dict[str, torch.Tensor],
     garment: torch.Tensor,
@@ -122,7 +145,8 @@ def action_field_loss(
     gt_d = (action[:, 3] / d_base_px).view(-1, 1, 1).expand_as(m_e)
 
     mm = weights.mask_mean
-    l_a = _masked_smooth_l1(out["score"], gt_s, m_e, mm)
+    m_score = m_e * _agreement_weights(out, action, weights.score_weighting).view(-1, 1, 1)
+    l_a = _masked_smooth_l1(out["score"], gt_s, m_score, mm)
     l_b = _masked_smooth_l1(out["score"], -1.0, m_b, mm)
     m_act = m_e * _pull_weights(score_label, weights.action_weighting).view(-1, 1, 1)
     l_sin = _masked_smooth_l1(out["sin"], torch.sin(theta), m_act, mm)

@@ -135,3 +135,24 @@ def test_label_weighting_lets_the_better_pull_steer_the_field():
     assert float(weighted["L_a"]) == pytest.approx(float(plain["L_a"]))
     with pytest.raises(ValueError, match="action_weighting"):
         action_field_loss(out, garment, action, label, 10.0, LossWeights(action_weighting="best"))
+
+
+def test_field_weighting_scores_the_pull_the_field_would_make():
+    # Two pulls from one pixel: along the predicted field (+x, label 0.3) and
+    # against it (-x, label -0.2). With field weighting only the first labels
+    # the score; the second gets weight cos^2(180 deg) clamped to 0.
+    H = W = 9
+    garment = torch.ones(2, H, W)
+    out = {"score": torch.zeros(2, H, W), "sin": torch.zeros(2, H, W), "cos": torch.ones(2, H, W),
+           "distance_px": torch.full((2, H, W), 10.0)}
+    action = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi, 10.0]])
+    label = torch.tensor([0.3, -0.2])
+    plain = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1))
+    field = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1, score_weighting="field"))
+    sl1 = lambda x: 0.5 * x * x if abs(x) < 1 else abs(x) - 0.5
+    assert float(plain["L_a"]) == pytest.approx((sl1(0.3) + sl1(0.2)) / 2)
+    assert float(field["L_a"]) == pytest.approx(sl1(0.3))
+    # A pull at 60 degrees to the field weighs cos^2 = 1/4.
+    action_60 = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi / 3, 10.0]])
+    field_60 = action_field_loss(out, garment, action_60, label, 10.0, LossWeights(radius_px=1, score_weighting="field"))
+    assert float(field_60["L_a"]) == pytest.approx((sl1(0.3) + 0.25 * sl1(0.2)) / 1.25)
