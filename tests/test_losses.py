@@ -116,15 +116,20 @@ def test_warp_gradient_matches_finite_differences():
     assert torch.autograd.gradcheck(lambda a, b: forward_warp(mask, a, b), (dx, dy), eps=1e-6, atol=1e-5)
 
 
+def _opposite_pulls_under_a_plus_x_field():
+    """A 9x9 garment, a field pointing along +x everywhere, pulls +x and -x from its centre."""
+    H = W = 9
+    out = {"score": torch.zeros(2, H, W), "sin": torch.zeros(2, H, W), "cos": torch.ones(2, H, W),
+           "distance_px": torch.full((2, H, W), 10.0)}
+    action = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi, 10.0]])
+    return out, torch.ones(2, H, W), action
+
+
 def test_label_weighting_lets_the_better_pull_steer_the_field():
     # Two pulls on one pixel's disk in opposite directions; the field points
     # along +x. Unweighted both count the same; weighted by label the +x pull
     # (label 0.3) outweighs the -x one (label 0.1) and the loss is smaller.
-    H = W = 9
-    garment = torch.ones(2, H, W)
-    out = {"score": torch.zeros(2, H, W), "sin": torch.zeros(2, H, W), "cos": torch.ones(2, H, W),
-           "distance_px": torch.full((2, H, W), 10.0)}
-    action = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi, 10.0]])
+    out, garment, action = _opposite_pulls_under_a_plus_x_field()
     label = torch.tensor([0.3, 0.1])
     plain = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1))
     weighted = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1, action_weighting="label"))
@@ -141,11 +146,7 @@ def test_field_weighting_scores_the_pull_the_field_would_make():
     # Two pulls from one pixel: along the predicted field (+x, label 0.3) and
     # against it (-x, label -0.2). With field weighting only the first labels
     # the score; the second gets weight cos^2(180 deg) clamped to 0.
-    H = W = 9
-    garment = torch.ones(2, H, W)
-    out = {"score": torch.zeros(2, H, W), "sin": torch.zeros(2, H, W), "cos": torch.ones(2, H, W),
-           "distance_px": torch.full((2, H, W), 10.0)}
-    action = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi, 10.0]])
+    out, garment, action = _opposite_pulls_under_a_plus_x_field()
     label = torch.tensor([0.3, -0.2])
     plain = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1))
     field = action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1, score_weighting="field"))
