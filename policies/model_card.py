@@ -25,6 +25,15 @@ def copy_training_figures(run_dir: Path, dest_dir: Path) -> list[Path]:
     return copies
 
 
+def _pruning_words(prune: dict) -> str:
+    """What the pruning did, from its configuration."""
+    negatives = "negatives dropped" if prune.get("drop_negative", True) else "negatives kept"
+    share = float(prune.get("keep_low_fraction", 0.3))
+    low = (f"{1 - share:.0%} of the gains under {prune.get('low_threshold', 0.005)} dropped" if share < 1.0
+           else "no down-sampling")
+    return f"{negatives}, {low}"
+
+
 def _training_section(extra: dict, network: dict) -> list[str]:
     history = extra.get("history", [])
     data = extra.get("data", {})
@@ -35,9 +44,9 @@ def _training_section(extra: dict, network: dict) -> list[str]:
         "## Training",
         "",
         f"- data: `{data.get('store', '?')}`: {data.get('scenes', '?')} scenes, {data.get('samples', '?')} labelled pulls, "
-        f"{data.get('kept', '?')} after pruning (negatives dropped, low-value ones down-sampled)",
-        f"- epochs: {extra.get('epoch', len(history))}; wall time {seconds:.0f} s ({seconds / 60:.1f} min) on "
-        f"{cfg.get('threads', '?')} CPU threads",
+        f"{data.get('kept', '?')} after pruning ({_pruning_words(cfg.get('prune', {}))})",
+        f"- epochs: {extra.get('epoch', len(history))}; epoch wall time {seconds:.0f} s ({seconds / 60:.1f} min) in all; "
+        f"{cfg.get('threads', '?')} CPU threads in the last session of the run",
         f"- last epoch: train loss {last.get('train_total', float('nan')):.4f}, "
         f"validation loss {last.get('val_total', float('nan')):.4f} (held-out scenes)",
         f"- network: {network.get('width')}x{network.get('height')} input, decoder {network.get('decoder_channels')}, "
@@ -59,7 +68,11 @@ def _evaluation_section(eval_dirs: list[Path]) -> list[str]:
         config = folder / "config.json"
         if not results.exists():
             raise FileNotFoundError(f"{results} does not exist; run `robot-app eval --out {folder}` first")
-        lines += [f"From `{folder}`" + (f" (config: `{json.loads(config.read_text())}`)" if config.exists() else "") + ":", ""]
+        settings = json.loads(config.read_text()) if config.exists() else {}
+        lines += [f"From `{folder}`" + (f" (config: `{settings}`)" if settings else "") + ":", ""]
+        if settings.get("checkpoint") and Path(settings["checkpoint"]).name != "action_field.pt":
+            lines += [f"The action field was evaluated from the training checkpoint `{settings['checkpoint']}`; "
+                      "this file holds the same weights in fp16.", ""]
         lines += [results.read_text().strip(), ""]
     return lines
 
