@@ -336,8 +336,9 @@ def write_curves(out_dir: Path, history: list[dict]) -> None:
                 ax.plot(epochs, [r.get(key, np.nan) for r in history], label=split)
         ax.set_title(term)
         ax.set_xlabel("epoch")
-        ax.set_yscale("log")
-        ax.legend()
+        if ax.lines:  # the baseline has no angle term
+            ax.set_yscale("log")
+            ax.legend()
     fig.tight_layout()
     fig.savefig(out_dir / "loss_curves.png", dpi=90)
     plt.close(fig)
