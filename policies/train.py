@@ -76,6 +76,13 @@ def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(N, H, W, 3) images with a random per-channel and overall gain each (labels unchanged)."""
+    n = len(rgb)
+    gains = rng.uniform(0.8, 1.2, size=(n, 1, 1, 3)) * rng.uniform(0.85, 1.15, size=(n, 1, 1, 1))
+    return np.clip(rgb.astype(np.float32) * gains, 0, 255)
+
+
 class TrainingData:
     """Everything in memory: the store's images are small (128x96)."""
 
@@ -120,8 +127,7 @@ class TrainingData:
             rgb, mask, action = self.rgb[scene], self.mask[scene], self.action[g].copy()
             if rng is not None:
                 rgb, mask, action = augment(rgb, mask, action, rng, rotations)
-                gain = rng.uniform(0.8, 1.2, size=(1, 1, 3)) * rng.uniform(0.85, 1.15)
-                rgb = np.clip(rgb.astype(np.float32) * gain, 0, 255)
+                rgb = colour_jitter(rgb[None], rng)[0]
             rgbs.append(rgb)
             masks.append(mask)
             actions.append(action)
@@ -144,8 +150,7 @@ class TrainingData:
         if rng is not None:
             for i in range(len(idx)):
                 rgb[i], mask[i], action[i] = augment(rgb[i], mask[i], action[i], rng, rotations)
-            gains = rng.uniform(0.8, 1.2, size=(len(idx), 1, 1, 3)) * rng.uniform(0.85, 1.15, size=(len(idx), 1, 1, 1))
-            rgb = np.clip(rgb.astype(np.float32) * gains, 0, 255)
+            rgb = colour_jitter(rgb, rng)
         return {
             "rgb": torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float(),
             "mask": torch.from_numpy(np.ascontiguousarray(mask)),

@@ -1,6 +1,7 @@
 """robot-app eval: same scenes for every policy, resumable, paper-style reports."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -78,13 +79,7 @@ def test_eval_writes_the_weights_it_used(tmp_path):
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["max_actions"] == 1 and saved["weights"] == {}
     with pytest.raises(ConfigError, match="max_actions=1, not 2"):
-        evaluate(tmp_path, EvalConfig(**{**saved_config(config), "max_actions": 2}))
-
-
-def saved_config(config: EvalConfig) -> dict:
-    from dataclasses import asdict
-
-    return asdict(config)
+        evaluate(tmp_path, replace(config, max_actions=2))
 
 
 def test_paper_tables_put_each_cell_where_the_paper_has_it():

@@ -99,24 +99,29 @@ def weights_ids(config: EvalConfig) -> dict[str, str]:
     return ids
 
 
-def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> None:
-    """Refuse to add trials to a folder made with other settings or other weights."""
+def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> dict:
+    """Refuse to add trials to a folder made with other settings or other weights.
+
+    Returns the folder's previous ``config.json`` (empty for a new folder).
+    """
     from drivers.errors import ConfigError
 
     path = Path(out) / "config.json"
-    if not path.exists() or not read_results(out):
-        return
-    before = json.loads(path.read_text())
+    before = json.loads(path.read_text()) if path.exists() else {}
+    rows = read_results(out) if before else []
+    if not rows:
+        return before
     for key in _OUTCOME_KEYS:
         if key in before and before[key] != getattr(config, key):
             raise ConfigError(f"{out} holds results made with {key}={before[key]}, not {getattr(config, key)}; "
                               "rerun with those settings or choose another --out")
-    done = {r["policy"] for r in read_results(out) if "coverages" in r}
+    done = {r["policy"] for r in rows if "coverages" in r}
     for name, digest in weights.items():
         old = before.get("weights", {}).get(name)
         if name in done and old is not None and old != digest:
             raise ConfigError(f"{out} holds {name} results of other weights (sha256 {old}, now {digest}); "
                               "choose another --out for this checkpoint")
+    return before
 
 
 def _policy(name: str, seed: int, config: EvalConfig):
@@ -177,8 +182,7 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     weights = weights_ids(config)
-    check_resumable(out, config, weights)
-    previous = json.loads((out / "config.json").read_text()) if (out / "config.json").exists() else {}
+    previous = check_resumable(out, config, weights)
     # Keep the hashes of policies run before but not named this time.
     weights = {**previous.get("weights", {}), **weights}
     (out / "config.json").write_text(json.dumps({**asdict(config), "weights": weights}, indent=2))
