@@ -27,6 +27,7 @@ from drivers.protocols import ConnectedInWith
 from drivers.errors import ArmError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.types import PullCommand, PullResult
+from drivers.workspace import longest_slide_inside
 
 # Tool pointing straight down (tool z = base -z): rotation vector (pi, 0, 0).
 DOWN_RV = (np.pi, 0.0, 0.0)
@@ -222,13 +223,7 @@ class URArm(ConnectedInWith):
         c = self.config
         lo = np.array(c.workspace.lo[:2]) + c.workspace_margin_m
         hi = np.array(c.workspace.hi[:2]) - c.workspace_margin_m
-        reach = distance_m
-        for axis in range(2):
-            d = direction[axis]
-            if abs(d) > 1e-12:
-                bound = hi[axis] if d > 0 else lo[axis]
-                reach = min(reach, (bound - start[axis]) / d)
-        return max(reach, 0.0)
+        return longest_slide_inside(start, direction, distance_m, lo, hi)
 
     def plan_pull(self, command: PullCommand) -> dict[str, np.ndarray]:
         """The pull's poses, checked against the workspace and the arm's reach.

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from drivers.protocols import ConnectedInWith
 from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
+from drivers.workspace import longest_slide_inside
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
@@ -61,13 +64,18 @@ class MockArm(ConnectedInWith):
 
     identity = "sim"
 
-    def __init__(self, cell: SimCell, config: SimPullConfig = SimPullConfig(), margin_m: float = 0.04) -> None:
+    def __init__(self, cell: SimCell, config: SimPullConfig = SimPullConfig(), margin_m: float = 0.04,
+                 shorten_to_workspace: bool = True, min_slide_m: float = 0.03) -> None:
         self.cell = cell
         self.config = config
         # Half-extents of the rectangle the tip may work in: the table in the
         # camera's view, less a margin, so no pull drags the garment out of sight.
         view = np.array(cell.camera.view_extent_m) / 2 - margin_m
         self.workspace_m = view
+        # As the UR driver does (drivers/ur_arm.py): a slide that would leave the
+        # workspace is cut at its edge when at least min_slide_m remains.
+        self.shorten_to_workspace = shorten_to_workspace
+        self.min_slide_m = min_slide_m
 
     def connect(self) -> None:
         self.cell.park_tip()
@@ -87,10 +95,12 @@ class MockArm(ConnectedInWith):
     def pull(self, command: PullCommand) -> PullResult:
         start = np.asarray(command.start_base, dtype=float)
         direction = np.asarray(command.direction_base, dtype=float)
-        end = start[:2] + direction[:2] * command.distance_m
+        direction = direction / max(float(np.linalg.norm(direction[:2])), 1e-12)
+        limit = np.broadcast_to(self.workspace_m, (2,))
+        distance, note = self._fitted_distance(start[:2], direction[:2], command.distance_m, limit)
+        end = start[:2] + direction[:2] * distance
         for name, point in (("start", start[:2]), ("end", end)):
-            if np.any(np.abs(point) > self.workspace_m):
-                limit = np.broadcast_to(self.workspace_m, (2,))
+            if np.any(np.abs(point) > limit + 1e-9):
                 raise SafetyError(
                     f"pull {name} ({point[0]:.3f}, {point[1]:.3f}) m is outside the workspace "
                     f"(+-{limit[0]:.2f} x +-{limit[1]:.2f} m); choose another action"
@@ -99,10 +109,25 @@ class MockArm(ConnectedInWith):
         config = SimPullConfig(**{**self.config.__dict__, "press_force_n": command.press_force_n})
         before = self.cell.snapshot()
         try:
-            return sim_pull(self.cell, start[:2], theta, command.distance_m, config)
+            result = sim_pull(self.cell, start[:2], theta, distance, config)
         except SimulationError as exc:
             # A numerical blow-up is the simulator's fault, not the action's
             # outcome: undo it and let the caller try the next action.
             self.cell.restore(before)
             self.cell.park_tip()
             raise SafetyError(f"simulated pull refused: {exc}; the cell was put back as it was") from None
+        if note and not result.stop_reason:
+            result = replace(result, stop_reason=note)
+        return result
+
+    def _fitted_distance(self, start: np.ndarray, direction: np.ndarray, distance_m: float,
+                         limit: np.ndarray) -> tuple[float, str]:
+        """The slide length to execute, and a note when it was cut at the workspace's edge."""
+        end = start + direction * distance_m
+        inside = bool(np.all(np.abs(start) <= limit)) and not np.all(np.abs(end) <= limit)
+        if not (self.shorten_to_workspace and inside):
+            return distance_m, ""
+        fitted = longest_slide_inside(start, direction, distance_m, -limit, limit)
+        if fitted < self.min_slide_m:
+            return distance_m, ""  # too short to be worth making: refused below
+        return fitted, f"slide shortened from {distance_m:.3f} m to {fitted:.3f} m to stay inside the workspace"

@@ -122,7 +122,8 @@ def sim_pull_cmd(
         f"press force median {np.median(result.force_n) if result.force_n.size else 0:.2f} N, max {result.max_force_n:.2f} N"
     )
     if result.stop_reason:
-        typer.echo(f"stopped early: {result.stop_reason}")
+        # Either why the pull stopped early or how it was changed (e.g. shortened).
+        typer.echo(f"note: {result.stop_reason}")
     typer.echo(f"coverage {cov0:.3f} -> {cov1:.3f} ({cov1 - cov0:+.3f})")
     typer.echo(f"wrote {out}")
 

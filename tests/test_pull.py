@@ -120,3 +120,26 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots)
         assert 0.1 < cell.coverage() < 1.05
     print(f"blow-ups detected: {blown_up} of 200")
     assert blown_up <= 6
+
+
+def test_the_mock_arm_cuts_a_slide_at_the_workspace_edge_as_the_ur_driver_does():
+    from drivers.errors import SafetyError
+    from drivers.types import PullCommand
+    from mock_hardware.drivers import MockArm
+
+    cell = SimCell(catalogue_outline("towel"))
+    arm = MockArm(cell)
+    hx = float(np.broadcast_to(arm.workspace_m, (2,))[0])
+    # From 0.10 m inside the edge, 0.30 m outwards: executed, cut to 0.10 m.
+    start = np.array([hx - 0.10, 0.0, 0.0])
+    result = arm.pull(PullCommand(start, np.array([1.0, 0.0, 0.0]), 0.30, 3.0))
+    assert "shortened from 0.300 m to 0.100 m" in result.stop_reason
+    assert 0.0 < result.distance_slid_m <= 0.10 + 1e-3
+    assert result.tcp_xyz[:, 0].max() <= hx + 0.01  # the tip never left the workspace
+    # Too little left to be worth a pull (under min_slide_m): refused before any motion.
+    with pytest.raises(SafetyError, match="end .* outside the workspace"):
+        arm.pull(PullCommand(np.array([hx - 0.01, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), 0.30, 3.0))
+    # With shortening off, the long slide is refused as well.
+    strict = MockArm(cell, shorten_to_workspace=False)
+    with pytest.raises(SafetyError, match="end .* outside the workspace"):
+        strict.pull(PullCommand(start, np.array([1.0, 0.0, 0.0]), 0.30, 3.0))

@@ -1,0 +1,21 @@
+"""Fitting a slide into a rectangular workspace, shared by the real and the simulated arm."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def longest_slide_inside(start_xy: np.ndarray, direction_xy: np.ndarray, distance_m: float,
+                         lo_xy: np.ndarray, hi_xy: np.ndarray) -> float:
+    """The longest slide from ``start_xy`` along the unit ``direction_xy``, up to ``distance_m``,
+    that ends inside the box ``lo_xy..hi_xy``; the caller checks the start."""
+    start = np.asarray(start_xy, dtype=float)[:2]
+    direction = np.asarray(direction_xy, dtype=float)[:2]
+    lo, hi = np.asarray(lo_xy, dtype=float), np.asarray(hi_xy, dtype=float)
+    reach = float(distance_m)
+    for axis in range(2):
+        d = direction[axis]
+        if abs(d) > 1e-12:
+            bound = hi[axis] if d > 0 else lo[axis]
+            reach = min(reach, (bound - start[axis]) / d)
+    return max(reach, 0.0)
