@@ -1,4 +1,14 @@
-"""ActionFieldPolicy: one forward pass gives every garment pixel a pull."""
+"""ActionFieldPolicy: one forward pass gives every garment pixel a pull.
+
+By default the pass holds the image and its three mirror images (left-right,
+top-bottom, both) as one batch, and the four fields, mirrored back, are
+averaged. Training mirrors every image at random, so the physics the network
+should learn is symmetric under these mirrors, but a network trained on a few
+thousand pulls is not: its field leans one way over the whole garment. The
+average removes that lean (rim outwardness of the shipped field 0.60 -> 0.91:
+``python bench/field_outwardness.py``). ``mirror_average=False`` is the plain
+one-image pass of the paper (policy name ``action_field_single``).
+"""
 
 from __future__ import annotations
 
@@ -20,19 +30,21 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_f
 
 
 class ActionFieldPolicy:
-    name = "action_field"
-
-    def __init__(self, net: ActionFieldNet, threads: int | None = None) -> None:
+    def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True) -> None:
         # channels-last runs the convolutions ~10 % faster on the CPU.
         self.net = net.eval().to(memory_format=torch.channels_last)
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
+        self.mirror_average = mirror_average
+        self.name = "action_field" if mirror_average else "action_field_single"
+        self.views = 4 if mirror_average else 1  # images per forward pass
         if threads is not None:
             torch.set_num_threads(threads)
 
     @classmethod
-    def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None) -> "ActionFieldPolicy":
+    def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,
+                        mirror_average: bool = True) -> "ActionFieldPolicy":
         net, _ = load_checkpoint(path, kind="action_field")
-        return cls(net, threads)
+        return cls(net, threads, mirror_average)
 
     def network_input(self, rgb: np.ndarray) -> torch.Tensor:
         small = self.spec.resize_rgb(rgb)
@@ -41,9 +53,12 @@ class ActionFieldPolicy:
 
     @torch.inference_mode()
     def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
-        """The raw maps at the policy's resolution."""
-        out = self.net(self.network_input(rgb))
-        return {k: v[0].numpy() for k, v in out.items()}
+        """The maps at the policy's resolution (mirror-averaged unless turned off)."""
+        x = self.network_input(rgb)
+        if not self.mirror_average:
+            return {k: v[0].numpy() for k, v in self.net(x).items()}
+        views = torch.cat([x, x.flip(-1), x.flip(-2), x.flip(-2, -1)]).contiguous(memory_format=torch.channels_last)
+        return mirror_mean({k: v.numpy() for k, v in self.net(views).items()})
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         t0 = time.perf_counter()
@@ -72,6 +87,26 @@ class ActionFieldPolicy:
             cv2.resize(maps["distance_px"] * sx, (W, H), interpolation=cv2.INTER_LINEAR),
         )
         return PolicyDecision(candidates[0], candidates, fld, decision_time)
+
+
+def mirror_mean(maps: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Average the maps of (image, left-right, top-bottom, both mirrors), each mirrored back.
+
+    A pull mirrored left-right turns theta into pi - theta (cos changes sign),
+    top-bottom into -theta (sin changes sign).
+    """
+    flips = ((False, False), (True, False), (False, True), (True, True))  # (left-right, top-bottom)
+    out = {}
+    for key, stack in maps.items():
+        views = []
+        for (lr, tb), view in zip(flips, stack):
+            if lr:
+                view = view[..., ::-1] * (-1.0 if key == "cos" else 1.0)
+            if tb:
+                view = view[..., ::-1, :] * (-1.0 if key == "sin" else 1.0)
+            views.append(view)
+        out[key] = np.mean(views, axis=0).astype(stack.dtype)
+    return out
 
 
 def mask_inside(mask: np.ndarray, spec: PolicyImageSpec) -> np.ndarray:

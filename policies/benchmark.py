@@ -55,6 +55,7 @@ def bench_decision(name: str, policy, frame, mask, repeats: int) -> DecisionBenc
     flops = None
     net = getattr(policy, "net", None)
     if net is not None and hasattr(policy, "network_input"):
-        flops = network_flops(net, policy.network_input(frame.rgb))
+        # A mirror-averaged action field runs four images through the network per decision.
+        flops = network_flops(net, policy.network_input(frame.rgb)) * getattr(policy, "views", 1)
     return DecisionBench(name, statistics.median(times), float(np.percentile(times, 10)),
                          float(np.percentile(times, 90)), flops)

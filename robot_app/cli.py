@@ -404,6 +404,8 @@ def bench_policy(
     from policies.spatial_action_map import SpatialActionMapNet, SpatialActionMapPolicy
 
     field = ActionFieldPolicy(ActionFieldNet()) if untrained else make_policy("action_field", 0, checkpoint)
+    # The paper's one-image pass, beside the default mirror-averaged one (four images in one batch).
+    single = ActionFieldPolicy(field.net, mirror_average=False)
     # Speed does not depend on the weights: without a trained baseline, time an untrained one.
     try:
         sam = SpatialActionMapPolicy(SpatialActionMapNet()) if untrained else make_policy("spatial_action_map", 0, sam_checkpoint)
@@ -417,15 +419,17 @@ def bench_policy(
         torch.set_num_threads(n)
         peak = matmul_gflops(n)
         results = {}
-        for name, policy in (("action_field", field), ("spatial_map", sam), ("heuristic", HeuristicPolicy())):
+        for name, policy in (("action_field", field), ("af_single", single), ("spatial_map", sam),
+                             ("heuristic", HeuristicPolicy())):
             b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if name == "spatial_map" else repeats)
             results[name] = b
             flops = f"{b.flops / 1e9:14.3f}" if b.flops else f"{'-':>14}"
             rate = f"{b.gflops_per_s():16.1f}" if b.flops else f"{'-':>16}"
             typer.echo(f"{name:<14} {n:>7}  {b.median_ms:9.1f}  {b.p10_ms:5.1f}-{b.p90_ms:<6.1f} {flops}  {rate}  {peak:14.1f}")
-        ratio = results["spatial_map"].median_ms / results["action_field"].median_ms
-        typer.echo(f"spatial action map / action field decision time at {n} thread(s): {ratio:.1f}x "
-                   "(the paper: 186.0 / 22.6 ms = 8.2x against Cloth Funnels on a GPU)")
+        for name in ("action_field", "af_single"):
+            ratio = results["spatial_map"].median_ms / results[name].median_ms
+            typer.echo(f"spatial action map / {name} decision time at {n} thread(s): {ratio:.1f}x "
+                       "(the paper: 186.0 / 22.6 ms = 8.2x against Cloth Funnels on a GPU)")
 
 
 @app.command("train")
@@ -483,7 +487,7 @@ def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
-    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field, spatial_action_map, heuristic or random.")] = "auto",
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic or random.")] = "auto",
     checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",

@@ -20,7 +20,7 @@ def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
 
 def eval_cmd(
     out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("eval/default"),
-    policies: Annotated[str, typer.Option(help="Comma-separated: action_field, spatial_action_map, heuristic, random.")] = "action_field,heuristic,random",
+    policies: Annotated[str, typer.Option(help="Comma-separated: action_field (mirror-averaged), action_field_single (one image), spatial_action_map, heuristic, random.")] = "action_field,heuristic,random",
     categories: Annotated[str, typer.Option(help="Comma-separated garment categories.")] = "long_sleeve,tshirt",
     difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
     scenes: Annotated[int, typer.Option(help="Scenes per category and difficulty.")] = 30,
@@ -50,7 +50,7 @@ def eval_cmd(
     from robot_app.trial_setup import make_policy
     from trials.evaluation import checkpoint_path
 
-    for name in ("action_field", "spatial_action_map"):
+    for name in ("action_field", "action_field_single", "spatial_action_map"):
         if name in config.policies:
             make_policy(name, 0, checkpoint_path(name, config))  # a missing checkpoint fails here, before any scene runs
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")

@@ -12,7 +12,9 @@ from policies.base import Policy
 from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
-POLICIES = ("heuristic", "random", "action_field", "spatial_action_map")
+# action_field averages the field over the image's mirrors; action_field_single is
+# the plain one-image pass (policies/action_field.py says why both).
+POLICIES = ("heuristic", "random", "action_field", "action_field_single", "spatial_action_map")
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
@@ -22,10 +24,10 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Pol
         return HeuristicPolicy()
     if name == "random":
         return RandomPolicy(seed)
-    if name == "action_field":
+    if name in ("action_field", "action_field_single"):
         from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
 
-        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT)
+        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT, mirror_average=name == "action_field")
     if name == "spatial_action_map":
         from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, load_sam_checkpoint
 

@@ -122,3 +122,48 @@ def test_the_shipped_checkpoint_is_a_trained_fp16_model_that_acts_on_a_simulated
     decision = ActionFieldPolicy.from_checkpoint().act(frame, mask, k=5)
     assert len(decision.candidates) == 5
     assert all(mask[int(round(a.y_px)), int(round(a.x_px))] for a in decision.candidates)
+
+
+def _mirrored(maps: dict[str, np.ndarray], lr: bool, tb: bool) -> dict[str, np.ndarray]:
+    """Maps as a perfectly mirror-consistent network would give for the mirrored image."""
+    out = {}
+    for k, v in maps.items():
+        if lr:
+            v = v[..., ::-1] * (-1.0 if k == "cos" else 1.0)
+        if tb:
+            v = v[..., ::-1, :] * (-1.0 if k == "sin" else 1.0)
+        out[k] = np.ascontiguousarray(v)
+    return out
+
+
+def test_mirror_mean_keeps_a_consistent_field_and_cancels_a_lean():
+    from policies.action_field import mirror_mean
+
+    rng = np.random.default_rng(0)
+    base = {k: rng.normal(size=(6, 8)).astype(np.float32) for k in ("score", "sin", "cos", "distance_px")}
+    views = [_mirrored(base, lr, tb) for lr, tb in ((False, False), (True, False), (False, True), (True, True))]
+    stacked = {k: np.stack([v[k] for v in views]) for k in base}
+    for k, v in mirror_mean(stacked).items():
+        assert np.allclose(v, base[k], atol=1e-6), k
+    # A field leaning one way whatever the image (here down-right everywhere) averages out.
+    lean = {"sin": np.full((4, 6, 8), 0.6, np.float32), "cos": np.full((4, 6, 8), 0.8, np.float32)}
+    out = mirror_mean(lean)
+    assert np.allclose(out["sin"], 0.0) and np.allclose(out["cos"], 0.0)
+
+
+def test_the_mirror_averaged_policy_is_exactly_mirror_consistent():
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    rgb = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    averaged = ActionFieldPolicy(net, mirror_average=True)
+    single = ActionFieldPolicy(net, mirror_average=False)
+    assert averaged.name == "action_field" and single.name == "action_field_single"
+    for lr, tb in ((True, False), (False, True)):
+        image = rgb[:, ::-1] if lr else rgb
+        image = image[::-1] if tb else image
+        expected = _mirrored(averaged.maps(rgb), lr, tb)
+        got = averaged.maps(np.ascontiguousarray(image))
+        for k in expected:
+            assert np.allclose(got[k], expected[k], atol=1e-4), (k, lr, tb)
+    # The plain pass of an untrained network is not: that is what the average is for.
+    plain = _mirrored(single.maps(rgb), True, False)
+    assert not np.allclose(single.maps(np.ascontiguousarray(rgb[:, ::-1]))["cos"], plain["cos"], atol=1e-3)

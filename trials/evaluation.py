@@ -74,7 +74,7 @@ _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "vertices"
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
     """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
-    if name == "action_field":
+    if name in ("action_field", "action_field_single"):
         from policies.action_field import DEFAULT_CHECKPOINT
 
         return Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT
