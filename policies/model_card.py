@@ -87,6 +87,10 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         "",
         f"Kind: {payload.get('kind', 'action_field')}; exported from `{extra.get('exported_from', '?')}` as fp16.",
         "",
+        *(["Inference: policy `action_field` (the default of `run-trial` and `eval`) averages the field over "
+           "the image and its three mirror images, one batch of four; `action_field_single` is the plain "
+           "one-image pass (`policies/action_field.py` says why).", ""]
+          if payload.get("kind", "action_field") == "action_field" else []),
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
            "validation scenes):", "", *figure_lines, ""] if figure_lines else []),

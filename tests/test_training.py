@@ -188,6 +188,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         card = (tmp_path / "ship" / "action_field.md").read_text()
         assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
         assert "`action_field_training/labels.png`" in card
+        assert "mirror images" in card and "`action_field_single`" in card  # how it is run
         assert (tmp_path / "ship" / "action_field_training" / "val_maps.png").exists()
         evaluated = tmp_path / "eval"
         evaluated.mkdir()
