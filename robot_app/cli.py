@@ -496,6 +496,7 @@ def run_trial(
     max_actions: Annotated[int, typer.Option(help="Stop after this many actions.")] = 10,
     plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
     plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).")] = 3,
+    repeat_radius_px: Annotated[float, typer.Option(help="Try a pull that gained under --plateau-epsilon again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
     target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
     press_force: Annotated[float, typer.Option(help="Press force of each pull, newtons.")] = 3.0,
     flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
@@ -512,7 +513,8 @@ def run_trial(
         raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
     stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
-    config = TrialConfig(press_force, dry_run=dry_run, stop=stop)
+    config = TrialConfig(press_force, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
+                         repeat_min_gain=plateau_epsilon)
     if policy == "auto":
         from policies.action_field import DEFAULT_CHECKPOINT
 

@@ -27,6 +27,7 @@ def eval_cmd(
     first_seed: Annotated[int, typer.Option(help="First scene seed (evaluation seeds start at 1,000,000).")] = 1_000_000,
     max_actions: Annotated[int, typer.Option(help="Actions per trial at most.")] = 10,
     plateau_actions: Annotated[int, typer.Option(help="Stop a trial after this many actions without gain (0: never).")] = 3,
+    repeat_radius_px: Annotated[float, typer.Option(help="A pull that gained nothing is tried again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     sam_checkpoint: Annotated[Optional[Path], typer.Option(
@@ -44,6 +45,7 @@ def eval_cmd(
         categories=_names(categories, tuple(CATEGORIES), "category"),
         difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
         scenes=scenes, first_seed=first_seed, max_actions=max_actions, plateau_actions=plateau_actions,
+        repeat_radius_px=repeat_radius_px,
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
     )

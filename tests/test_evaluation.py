@@ -62,7 +62,8 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
     config = EvalConfig(policies=("action_field", "heuristic"), max_actions=10)
     (tmp_path / RESULTS_NAME).write_text(json.dumps(
         {"policy": "action_field", "category": "tshirt", "difficulty": "hard", "seed": 1, "coverages": [0.4, 0.5]}) + "\n")
-    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "weights": {"action_field": "aaaa"}}))
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0,
+                                                      "weights": {"action_field": "aaaa"}}))
     check_resumable(tmp_path, config, {"action_field": "aaaa"})  # the same weights: fine
     with pytest.raises(ConfigError, match="other weights"):
         check_resumable(tmp_path, config, {"action_field": "bbbb"})
@@ -70,6 +71,11 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
         check_resumable(tmp_path, EvalConfig(policies=("heuristic",), max_actions=5), {})
     # New weights for a policy with no results yet are fine.
     check_resumable(tmp_path, config, {"spatial_action_map": "cccc"})
+    # A folder from before the repeat rule ran without it: resuming it with the rule on is refused.
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "weights": {"action_field": "aaaa"}}))
+    with pytest.raises(ConfigError, match="repeat_radius_px=0.0, not 32.0"):
+        check_resumable(tmp_path, config, {"action_field": "aaaa"})
+    check_resumable(tmp_path, replace(config, repeat_radius_px=0.0), {"action_field": "aaaa"})
 
 
 def test_eval_writes_the_weights_it_used(tmp_path):

@@ -96,6 +96,39 @@ def test_dry_run_plans_without_moving(tmp_path):
     assert "command" in steps[1] and "pull" not in steps[1]
 
 
+class _TwoPulls:
+    """Always ranks the same two pulls: one at the garment's centre, one 40 px beside it."""
+
+    name = "two_pulls"
+
+    def act(self, frame, mask, k=5):
+        from policies.base import PolicyDecision
+        from drivers.types import PullAction
+
+        ys, xs = np.nonzero(mask)
+        cx, cy = float(np.median(xs)), float(np.median(ys))
+        first, second = PullAction(cx, cy, 0.0, 30.0, 1.0), PullAction(cx + 40.0, cy, 0.0, 30.0, 0.5)
+        return PolicyDecision(first, [first, second])
+
+
+def test_a_pull_that_gained_nothing_is_tried_again_only_when_nothing_else_is_left(tmp_path):
+    # Dry runs never move the cloth, so every pull gains nothing.
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
+    stop = StopRule(max_actions=3, plateau_actions=0)
+    runner = sim_trial_runner(setup, _TwoPulls(), tmp_path / "t", TrialConfig(dry_run=True, stop=stop))
+    runner.run()
+    record = read_record(tmp_path / "t")
+    starts = [round(s["action"]["x_px"] - record.steps[1]["action"]["x_px"]) for s in record.steps[1:]]
+    assert starts == [0, 40, 0]  # the second pull moves away; the third has only repeats left, best first
+    notes = [line for line in (tmp_path / "t" / "trial.jsonl").read_text().splitlines() if '"repeat"' in line]
+    assert len(notes) == 2 and "1 of 2 candidates" in notes[0] and "2 of 2 candidates" in notes[1]
+    # With the rule off the policy's best is repeated.
+    runner = sim_trial_runner(setup, _TwoPulls(), tmp_path / "off", TrialConfig(dry_run=True, stop=stop, repeat_radius_px=0))
+    runner.run()
+    steps = read_record(tmp_path / "off").steps
+    assert [s["action"]["x_px"] for s in steps[1:]] == [steps[1]["action"]["x_px"]] * 3
+
+
 def test_actions_outside_the_workspace_are_refused_and_logged(tmp_path):
     setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
     runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=3, plateau_actions=0)))

@@ -37,6 +37,7 @@ class EvalConfig:
     # 0 turns the plateau stop off: every trial makes max_actions.
     plateau_actions: int = 3
     plateau_epsilon: float = 0.01
+    repeat_radius_px: float = 32.0  # trials.runner.TrialConfig
     vertices: int = 400
     checkpoint: str | None = None  # action field; None: the shipped one
     sam_checkpoint: str | None = None  # spatial-action-map baseline; None: its default path
@@ -69,7 +70,9 @@ _POLICIES: dict[str, object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
-_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "vertices")
+_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices")
+# What a folder written before a key existed was run with.
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
@@ -112,8 +115,9 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
     if not rows:
         return before
     for key in _OUTCOME_KEYS:
-        if key in before and before[key] != getattr(config, key):
-            raise ConfigError(f"{out} holds results made with {key}={before[key]}, not {getattr(config, key)}; "
+        previous = before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key)))
+        if previous != getattr(config, key):
+            raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; "
                               "rerun with those settings or choose another --out")
     done = {r["policy"] for r in rows if "coverages" in r}
     for name, digest in weights.items():
@@ -153,7 +157,8 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
         cell.restore(start)
         folder = trials_dir / f"{category}_{difficulty}_{seed}_{name}"
         runner = runner_on_cell(cell, setup, _policy(name, seed, config), folder,
-                                TrialConfig(stop=stop, rerun=False), echo=lambda _: None)
+                                TrialConfig(stop=stop, rerun=False, repeat_radius_px=config.repeat_radius_px,
+                                            repeat_min_gain=config.plateau_epsilon), echo=lambda _: None)
         row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
         try:
             result = runner.run()

@@ -37,6 +37,13 @@ class TrialConfig:
     # The Rerun recording (images of every step, ~2 MB each); evaluation runs
     # of hundreds of trials keep only the JSON record.
     rerun: bool = True
+    # A pull that gained less than repeat_min_gain is not tried again within
+    # repeat_radius_px (camera pixels) of its start while another candidate
+    # remains: a policy that sees a nearly unchanged image would otherwise
+    # repeat it (evaluations of Dec 13: 94 % of the action field's pulls
+    # started within 40 px of the one before). 0 turns the rule off.
+    repeat_radius_px: float = 32.0
+    repeat_min_gain: float = 0.01
 
 
 @dataclass
@@ -74,6 +81,7 @@ class TrialRunner:
         self.metadata = metadata or {}
         self.truth_coverage = truth_coverage
         self.echo = echo
+        self._unproductive: list[tuple[float, float]] = []
 
     # --- one observation ---------------------------------------------------------
     def _observe(self) -> tuple[Frame, Segmentation, float, dict[str, float]]:
@@ -91,10 +99,28 @@ class TrialRunner:
         self._log.note(step, text)
         self._record.write("refusal", step=step, text=text)
 
+    def _ranked(self, decision: PolicyDecision, step: int) -> list[PullAction]:
+        """The policy's candidates, those repeating a pull that gained nothing moved last."""
+        candidates = list(decision.candidates or [decision.action])
+        r = self.config.repeat_radius_px
+        if r <= 0 or not self._unproductive:
+            return candidates
+
+        def repeats(a: PullAction) -> bool:
+            return any(np.hypot(a.x_px - x, a.y_px - y) < r for x, y in self._unproductive)
+
+        fresh = [a for a in candidates if not repeats(a)]
+        if len(fresh) < len(candidates):
+            text = (f"{len(candidates) - len(fresh)} of {len(candidates)} candidates start within {r:.0f} px of a pull "
+                    f"that gained under {self.config.repeat_min_gain:.3f}: tried last")
+            self._log.note(step, text)
+            self._record.write("repeat", step=step, text=text)
+        return fresh + [a for a in candidates if repeats(a)]
+
     def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int) -> Iterator[tuple[PullAction, PullCommand]]:
         """Candidates, best first, that start on the garment and map onto the table."""
         h, w = mask.shape
-        for action in decision.candidates or [decision.action]:
+        for action in self._ranked(decision, step):
             col, row = int(round(action.x_px)), int(round(action.y_px))
             if not (0 <= row < h and 0 <= col < w) or not mask[row, col]:
                 self._refuse(step, action, "starts off the garment")
@@ -131,6 +157,7 @@ class TrialRunner:
         )
         coverages: list[float] = []
         timings: list[dict[str, float]] = []
+        self._unproductive = []  # starts of this trial's pulls that gained too little
         actions = 0
         stop_reason = "interrupted"
         try:
@@ -156,6 +183,8 @@ class TrialRunner:
                 t.update(policy=policy_ms, execute=execute_ms)
                 coverages.append(cov)
                 timings.append(t)
+                if coverages[-1] - coverages[-2] < self.config.repeat_min_gain:
+                    self._unproductive.append((executed[0].x_px, executed[0].y_px))
                 log.decision(step, None, seg.mask, [], executed[0])
                 self._log_observation(record, log, step, frame, seg, cov, t, executed[0], executed)
                 self.echo(
