@@ -99,5 +99,9 @@ def test_bench_policy_reports_time_flops_and_the_machine_rate():
     assert result.returncode == 0, result.stderr
     row = next(line for line in result.stdout.splitlines() if line.startswith("action_field"))
     median_ms, flops, rate, peak = (float(row.split()[i]) for i in (2, 4, 5, 6))
-    assert "spatial action map / action field decision time" in result.stdout
+    assert "spatial action map / action_field decision time" in result.stdout
+    assert "spatial action map / af_single decision time" in result.stdout
     assert median_ms > 0 and 0.5 < flops < 10 and 0 < rate < peak
+    # The default runs the image and its three mirrors in one batch: four times the one-image FLOPs.
+    single = next(line for line in result.stdout.splitlines() if line.startswith("af_single"))
+    assert float(single.split()[4]) == pytest.approx(flops / 4, rel=0.01)
