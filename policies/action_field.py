@@ -5,9 +5,10 @@ top-bottom, both) as one batch, and the four fields, mirrored back, are
 averaged. Training mirrors every image at random, so the physics the network
 should learn is symmetric under these mirrors, but a network trained on a few
 thousand pulls is not: its field leans one way over the whole garment. The
-average removes that lean (rim outwardness of the shipped field 0.60 -> 0.91:
-``python bench/field_outwardness.py``). ``mirror_average=False`` is the plain
-one-image pass of the paper (policy name ``action_field_single``).
+average removes that lean (rim outwardness 0.60 -> 0.91 for the session-4
+model, 0.90 -> 0.98 for the session-5 one; ``bench/field_outwardness.py``
+gives the plain figure). ``mirror_average=False`` is the plain one-image pass
+of the paper (policy name ``action_field_single``).
 """
 
 from __future__ import annotations
