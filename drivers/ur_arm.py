@@ -27,7 +27,7 @@ from drivers.protocols import ConnectedInWith
 from drivers.errors import ArmError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.types import PullCommand, PullResult
-from drivers.workspace import longest_slide_inside
+from drivers.workspace import longest_slide_inside, shortened_note
 
 # Tool pointing straight down (tool z = base -z): rotation vector (pi, 0, 0).
 DOWN_RV = (np.pi, 0.0, 0.0)
@@ -242,7 +242,7 @@ class URArm(ConnectedInWith):
         if c.shorten_to_workspace and c.workspace.contains(start, margin=1e-6) and not c.workspace.contains(end, margin=1e-6):
             fitted = self._slide_inside_workspace(start, direction, distance)
             if fitted >= c.min_slide_m:
-                self.last_plan_note = (f"slide shortened from {distance:.3f} m to {fitted:.3f} m to stay inside the workspace")
+                self.last_plan_note = shortened_note(distance, fitted)
                 end = start + np.array([direction[0], direction[1], 0.0]) * fitted
         above = np.array([0, 0, c.approach_height_m])
         points = {"approach": start + above, "press": start, "slide end": end, "lift": end + above}

@@ -5,6 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def shortened_note(planned_m: float, fitted_m: float) -> str:
+    """What a pull's result says when its slide was cut at the workspace's edge."""
+    return f"slide shortened from {planned_m:.3f} m to {fitted_m:.3f} m to stay inside the workspace"
+
+
 def longest_slide_inside(start_xy: np.ndarray, direction_xy: np.ndarray, distance_m: float,
                          lo_xy: np.ndarray, hi_xy: np.ndarray) -> float:
     """The longest slide from ``start_xy`` along the unit ``direction_xy``, up to ``distance_m``,

@@ -9,7 +9,7 @@ import numpy as np
 from drivers.protocols import ConnectedInWith
 from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
-from drivers.workspace import longest_slide_inside
+from drivers.workspace import longest_slide_inside, shortened_note
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
@@ -130,4 +130,4 @@ class MockArm(ConnectedInWith):
         fitted = longest_slide_inside(start, direction, distance_m, -limit, limit)
         if fitted < self.min_slide_m:
             return distance_m, ""  # too short to be worth making: refused below
-        return fitted, f"slide shortened from {distance_m:.3f} m to {fitted:.3f} m to stay inside the workspace"
+        return fitted, shortened_note(distance_m, fitted)

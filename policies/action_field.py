@@ -37,9 +37,13 @@ class ActionFieldPolicy:
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
         self.mirror_average = mirror_average
         self.name = "action_field" if mirror_average else "action_field_single"
-        self.views = 4 if mirror_average else 1  # images per forward pass
         if threads is not None:
             torch.set_num_threads(threads)
+
+    @property
+    def views(self) -> int:
+        """Images per forward pass."""
+        return 4 if self.mirror_average else 1
 
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,

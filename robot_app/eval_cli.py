@@ -52,7 +52,9 @@ def eval_cmd(
     from robot_app.trial_setup import make_policy
     from trials.evaluation import checkpoint_path
 
-    for name in ("action_field", "action_field_single", "spatial_action_map"):
+    from policies.base import ACTION_FIELD_POLICIES
+
+    for name in (*ACTION_FIELD_POLICIES, "spatial_action_map"):
         if name in config.policies:
             make_policy(name, 0, checkpoint_path(name, config))  # a missing checkpoint fails here, before any scene runs
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")

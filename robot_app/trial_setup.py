@@ -8,13 +8,12 @@ from pathlib import Path
 
 from calibration.table_mapping import TableMapper
 from drivers.errors import ConfigError
-from policies.base import Policy
+from policies.base import ACTION_FIELD_POLICIES, Policy
 from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
-# action_field averages the field over the image's mirrors; action_field_single is
-# the plain one-image pass (policies/action_field.py says why both).
-POLICIES = ("heuristic", "random", "action_field", "action_field_single", "spatial_action_map")
+# policies/action_field.py says why the action field has two modes.
+POLICIES = ("heuristic", "random", *ACTION_FIELD_POLICIES, "spatial_action_map")
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
@@ -24,7 +23,7 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Pol
         return HeuristicPolicy()
     if name == "random":
         return RandomPolicy(seed)
-    if name in ("action_field", "action_field_single"):
+    if name in ACTION_FIELD_POLICIES:
         from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
 
         return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT, mirror_average=name == "action_field")

@@ -77,7 +77,9 @@ _BEFORE_THE_KEY = {"repeat_radius_px": 0.0}
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
     """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
-    if name in ("action_field", "action_field_single"):
+    from policies.base import ACTION_FIELD_POLICIES
+
+    if name in ACTION_FIELD_POLICIES:
         from policies.action_field import DEFAULT_CHECKPOINT
 
         return Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT

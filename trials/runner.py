@@ -109,13 +109,14 @@ class TrialRunner:
         def repeats(a: PullAction) -> bool:
             return any(np.hypot(a.x_px - x, a.y_px - y) < r for x, y in self._unproductive)
 
-        fresh = [a for a in candidates if not repeats(a)]
-        if len(fresh) < len(candidates):
-            text = (f"{len(candidates) - len(fresh)} of {len(candidates)} candidates start within {r:.0f} px of a pull "
+        repeating = [repeats(a) for a in candidates]
+        if any(repeating):
+            text = (f"{sum(repeating)} of {len(candidates)} candidates start within {r:.0f} px of a pull "
                     f"that gained under {self.config.repeat_min_gain:.3f}: tried last")
             self._log.note(step, text)
             self._record.write("repeat", step=step, text=text)
-        return fresh + [a for a in candidates if repeats(a)]
+        return ([a for a, rep in zip(candidates, repeating) if not rep]
+                + [a for a, rep in zip(candidates, repeating) if rep])
 
     def _executable(self, decision: PolicyDecision, mask: np.ndarray, step: int) -> Iterator[tuple[PullAction, PullCommand]]:
         """Candidates, best first, that start on the garment and map onto the table."""
