@@ -15,10 +15,10 @@ trial: setup
 	$(BIN)/robot-app run-trial --garment tshirt
 
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 test-fast: setup
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 -m "not slow"
 
 bench: setup
 	$(BIN)/robot-app bench sim --samples 20 --workers 2

@@ -51,6 +51,8 @@ def _training_section(extra: dict, network: dict) -> list[str]:
         f"validation loss {last.get('val_total', float('nan')):.4f} (held-out scenes)",
         f"- network: {network.get('width')}x{network.get('height')} input, decoder {network.get('decoder_channels')}, "
         f"score heads {network.get('score_channels')}",
+        *([f"- fine-tuned: started from the weights of `{extra['init_from']}`; the epochs and time above are this run's alone"]
+          if extra.get("init_from") else []),
         "- training configuration:",
         "",
         "```json",

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drivers.errors import ConfigError
 from policies.augment import augment
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import LossWeights, action_field_loss
@@ -165,7 +166,7 @@ def epoch_lr(config: TrainConfig, epoch: int) -> float:
         return config.lr
     if config.lr_schedule == "cosine":
         return config.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(config.epochs, 1)))
-    raise ValueError(f"unknown lr_schedule {config.lr_schedule!r}; use cosine or constant")
+    raise ConfigError(f"unknown lr_schedule {config.lr_schedule!r}; use cosine or constant")
 
 
 def _device() -> torch.device:
@@ -216,8 +217,16 @@ def train(
     backbone_weights: Path | None = None,
     resume: bool = True,
     progress: Callable[[str], None] = print,
+    init_from: Path | None = None,
 ) -> Path:
-    """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint."""
+    """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint.
+
+    ``init_from`` starts from another checkpoint's weights (e.g. the shipped
+    model) with a fresh optimizer and schedule: fine-tuning on more or other
+    data. A run already in ``out_dir`` resumes instead.
+    """
+    if init_from is not None and backbone_weights is not None:
+        raise ConfigError("give either --init-from (a whole network) or --backbone-weights (its encoder), not both")
     epoch_lr(config, 0)  # refuses an unknown schedule before any work
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
@@ -229,17 +238,23 @@ def train(
     last = out_dir / "last.pt"
     history: list[dict] = []
     start_epoch = 0
+    started_from = str(init_from) if init_from is not None else None
     if resume and last.exists():
         net, payload = load_checkpoint(last, kind=config.model)
         history = payload["extra"].get("history", [])
         start_epoch = int(payload["extra"].get("epoch", 0))
+        started_from = payload["extra"].get("init_from")  # what the run began from, not this call's option
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         progress(f"resuming from {last} after epoch {start_epoch}")
     else:
         if config.model not in ("action_field", "spatial_action_map"):
-            raise ValueError(f"unknown model {config.model!r}; use action_field or spatial_action_map")
+            raise ConfigError(f"unknown model {config.model!r}; use action_field or spatial_action_map")
         kind = ActionFieldNet if config.model == "action_field" else SpatialActionMapNet
-        net = kind(network or NetworkConfig(width=w, height=h))
+        if init_from is not None:
+            net, _ = load_checkpoint(init_from, kind=config.model)
+            progress(f"starting from the weights of {init_from}")
+        else:
+            net = kind(network or NetworkConfig(width=w, height=h))
         if backbone_weights is not None:
             keys = load_backbone_weights(net, backbone_weights)
             progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")
@@ -248,7 +263,8 @@ def train(
     if resume and last.exists() and "optimizer" in payload:
         optimizer.load_state_dict(payload["optimizer"])  # after the move, so its state sits on the same device
     if (net.config.height, net.config.width) != (h, w):
-        raise ValueError(f"network is {net.config.width}x{net.config.height} but the data is {w}x{h}")
+        raise ConfigError(f"the network is {net.config.width}x{net.config.height} px but the data is {w}x{h} px; "
+                          "start from a checkpoint trained at the data's resolution, or from scratch")
     write_label_histogram(out_dir / "labels.png", data.raw_labels, data.label, config.label)
     progress(
         f"{len(data.raw_labels)} samples, {len(data.label)} after pruning (label distribution: {out_dir / 'labels.png'}); "
@@ -275,6 +291,8 @@ def train(
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
                           "scenes": int(store.n_scenes)}}
+        if started_from is not None:
+            extra["init_from"] = started_from
         save_checkpoint(last, net, extra, optimizer=optimizer)
         write_curves(out_dir, history)
         if len(map_scenes):

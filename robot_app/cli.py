@@ -447,6 +447,9 @@ def train_cmd(
     rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",
                                                       help="Override [train] rotations (random turns of the scene).")] = None,
     backbone_weights: Annotated[Optional[Path], typer.Option(help="A torchvision resnet18 state dict to start from.")] = None,
+    init_from: Annotated[Optional[Path], typer.Option(
+        help="Start from this checkpoint's weights (e.g. policies/checkpoints/action_field.pt) with a fresh "
+             "optimizer and schedule: fine-tune on more or other data.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
 ) -> None:
     """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
@@ -456,7 +459,7 @@ def train_cmd(
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "label": label, "lambda_s": lambda_s, "model": model,
                                      "rotations": rotations})
-    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo)
+    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 
 

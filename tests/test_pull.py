@@ -88,24 +88,29 @@ def test_pull_beside_the_garment_presses_the_table():
     assert cell.coverage() == pytest.approx(1.0, abs=0.01)
 
 
+# 200 random pulls in four chunks of 50, so that `pytest -n 2` runs them side by side.
+_CHUNKS, _PULLS_PER_CHUNK = 4, 50
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(
     reason="known defect (README, Known limitations): a press into a tall pile can push a vertex "
     "about 1.2 cm into the table (seen once in 200 random pulls); the issue stays open",
     strict=False,
 )
-def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots):
+@pytest.mark.parametrize("chunk", range(_CHUNKS))
+def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots, chunk):
     """No NaN, nothing through the table; the rare solver blow-up is detected.
 
     A blow-up (cloth faster than 6 m/s) raises SimulationError, and the
     state is restored as the mock arm does; they must stay rare.
     """
     cell, snaps = hard_tshirt_snapshots
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng([11, chunk])
     blown_up = 0
-    for i in range(200):
-        if i % 20 == 0:
-            cell.restore(snaps[(i // 20) % len(snaps)])
+    for i in range(_PULLS_PER_CHUNK):
+        if i % 20 == 0:  # a fresh crumpled state every 20 pulls, the chunks starting on different ones
+            cell.restore(snaps[(chunk + i // 20) % len(snaps)])
         start, theta, dist = random_pull_on_garment(cell, rng)
         before = cell.snapshot()
         try:
@@ -118,8 +123,8 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots)
         assert verts[:, 2].min() > -0.01
         assert verts[:, 2].max() < 0.3
         assert 0.1 < cell.coverage() < 1.05
-    print(f"blow-ups detected: {blown_up} of 200")
-    assert blown_up <= 6
+    print(f"blow-ups detected: {blown_up} of {_PULLS_PER_CHUNK}")
+    assert blown_up <= 2  # 6 in 200 before the split: rare, not never
 
 
 def test_the_mock_arm_cuts_a_slide_at_the_workspace_edge_as_the_ur_driver_does():

@@ -207,6 +207,36 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         assert isinstance(load_sam_checkpoint(last), SpatialActionMapPolicy)
 
 
+def test_fine_tuning_starts_from_the_given_weights_with_a_fresh_schedule(synthetic_store, tmp_path):
+    from policies.network import ActionFieldNet, NetworkConfig
+    from policies.checkpoint import save_checkpoint
+    from policies.model_card import write_model_card
+
+    source = train(synthetic_store, tmp_path / "source", TrainConfig(epochs=2, batch_size=8, threads=1), progress=lambda _: None)
+    src_net, _ = load_checkpoint(source)
+    # With a zero learning rate the fine-tuned weights are the source's exactly.
+    still = TrainConfig(epochs=1, batch_size=8, threads=1, lr=0.0, lr_schedule="constant")
+    tuned = train(synthetic_store, tmp_path / "tuned", still, init_from=source, progress=lambda _: None)
+    net, payload = load_checkpoint(tuned)
+    for (name, a), b in zip(src_net.named_parameters(), net.parameters()):
+        assert torch.equal(a, b), name
+    assert payload["extra"]["epoch"] == 1 and len(payload["extra"]["history"]) == 1  # its own schedule
+    assert payload["extra"]["init_from"] == str(source)
+    # A resumed fine-tune still says what it began from.
+    train(synthetic_store, tmp_path / "tuned", TrainConfig(epochs=2, batch_size=8, threads=1), progress=lambda _: None)
+    _, resumed = load_checkpoint(tuned)
+    assert resumed["extra"]["epoch"] == 2 and resumed["extra"]["init_from"] == str(source)
+    write_model_card(tmp_path / "card.md", "tuned.pt", resumed)
+    assert f"started from the weights of `{source}`" in (tmp_path / "card.md").read_text()
+    # A network of another resolution, or both starting points at once, is refused with what to do.
+    small = tmp_path / "small.pt"
+    save_checkpoint(small, ActionFieldNet(NetworkConfig(width=64, height=48)))
+    with pytest.raises(ConfigError, match="64x48 px but the data is 128x96"):
+        train(synthetic_store, tmp_path / "bad", still, init_from=small, progress=lambda _: None)
+    with pytest.raises(ConfigError, match="not both"):
+        train(synthetic_store, tmp_path / "bad2", still, init_from=source, backbone_weights=small, progress=lambda _: None)
+
+
 def test_generation_labels_real_pulls_and_resumes(tmp_path):
     config = GenerationConfig(categories=("towel",), hard_fraction=0.0, pulls_per_scene=2, vertices=200)
     store = generate(tmp_path / "gen", [3], config, workers=1)
