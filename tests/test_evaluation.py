@@ -106,3 +106,23 @@ def test_paper_tables_put_each_cell_where_the_paper_has_it():
     row_2 = next(line for line in table_2.splitlines() if line.startswith("| heuristic"))
     assert row_2.split(" | ")[2] == "0.600 ± 0.100 (n=2)"  # skirt is the second column
     assert "| action field (paper) | 0.854 | 0.989 | 0.944 | — | 22.6 |" in table_1
+
+
+def test_the_reports_cover_every_task_and_policy_the_folder_holds(tmp_path):
+    """Table I and Table II are grown by several runs into one folder; each report shows all of it."""
+    rows = [
+        {"policy": "heuristic", "category": "towel", "difficulty": "easy", "seed": 1, "coverages": [0.5, 0.7], "decision_ms": [4.0]},
+        {"policy": "random", "category": "skirt", "difficulty": "hard", "seed": 1, "coverages": [0.4, 0.45], "decision_ms": [1.0]},
+    ]
+    # The last run named only random on skirts.
+    config = EvalConfig(policies=("random",), categories=("skirt",), difficulties=("hard",), max_actions=1)
+    summaries = summarize(rows, config)
+    assert [(s.policy, s.category, s.difficulty) for s in summaries] == [
+        ("random", "skirt", "hard"), ("heuristic", "towel", "easy")]  # the named one first
+    write_reports(tmp_path, rows, config)
+    table = (tmp_path / "results.md").read_text()
+    assert "skirt hard: 3 actions / final" in table and "towel easy: 3 actions / final" in table
+    heuristic_row = next(line for line in table.splitlines() if line.startswith("| heuristic"))
+    assert heuristic_row.split(" | ")[1:3] == ["—", "0.700 ± 0.000 / 0.700 ± 0.000"]
+    tables = (tmp_path / "paper_tables.md").read_text()
+    assert "| heuristic | — | — | — | 0.700 ± 0.000 (n=1) | 4.0 |" in tables

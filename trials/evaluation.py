@@ -258,32 +258,52 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else 0.0
 
 
+def _ordered(named: Iterable, found: Iterable) -> list:
+    """``named`` first, in its order, then what else was ``found``, in the order it was found."""
+    return list(dict.fromkeys([*named, *found]))
+
+
 def summarize(rows: list[dict], config: EvalConfig) -> list[CellSummary]:
+    """Every policy and task in ``rows``: those ``config`` names first, then what earlier runs of the folder added.
+
+    A folder only ever holds results of one set of outcome settings
+    (``check_resumable``), so runs that added other tasks or policies compare.
+    """
+    policies = _ordered(config.policies, (r["policy"] for r in rows))
+    tasks = _ordered(((c, d) for c in config.categories for d in config.difficulties),
+                     ((r["category"], r["difficulty"]) for r in rows))
     out = []
-    for policy in config.policies:
-        for category in config.categories:
-            for difficulty in config.difficulties:
-                mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
-                ok = [r for r in mine if "coverages" in r]
-                if not mine:
-                    continue
-                a3, a3_se = _mean_se([coverage_at(r["coverages"], 3) for r in ok])
-                fin, fin_se = _mean_se([r["coverages"][-1] for r in ok])
-                init, _ = _mean_se([r["coverages"][0] for r in ok])
-                times = [t for r in ok for t in r["decision_ms"]]
-                curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
-                out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
-                                       float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
+    for policy in policies:
+        for category, difficulty in tasks:
+            mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
+            ok = [r for r in mine if "coverages" in r]
+            if not mine:
+                continue
+            a3, a3_se = _mean_se([coverage_at(r["coverages"], 3) for r in ok])
+            fin, fin_se = _mean_se([r["coverages"][-1] for r in ok])
+            init, _ = _mean_se([r["coverages"][0] for r in ok])
+            times = [t for r in ok for t in r["decision_ms"]]
+            curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
+            out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
+                                   float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
     return out
+
+
+def _policies_of(summaries: list[CellSummary]) -> list[str]:
+    return _ordered((), (s.policy for s in summaries))
+
+
+def _tasks_of(summaries: list[CellSummary]) -> list[tuple[str, str]]:
+    return _ordered((), ((s.category, s.difficulty) for s in summaries))
 
 
 def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
     """Rows: policies; columns: tasks, each 'after 3 / final' mean coverage (± s.e.), as in the paper's tables."""
-    tasks = [(c, d) for c in config.categories for d in config.difficulties]
+    tasks = _tasks_of(summaries)
     by = {(s.policy, s.category, s.difficulty): s for s in summaries}
     head = "| policy | " + " | ".join(f"{c} {d}: 3 actions / final" for c, d in tasks) + " | decision ms |"
     lines = [head, "|" + " --- |" * (len(tasks) + 2)]
-    for policy in config.policies:
+    for policy in _policies_of(summaries):
         cells = []
         times = []
         for c, d in tasks:
@@ -336,7 +356,7 @@ def paper_tables(summaries: list[CellSummary], config: EvalConfig) -> str:
     t1 = list(TABLE_I_TASKS)
     lines.append("| method | " + " | ".join(f"{c} {d}" for c, d in t1) + " | decision ms |")
     lines.append("|" + " --- |" * (len(t1) + 2))
-    for policy in config.policies:
+    for policy in _policies_of(summaries):
         lines.append(f"| {policy} | " + " | ".join(cell(policy, c, d) for c, d in t1) + f" | {decision(policy, t1)} |")
     for name, figures in PAPER_TABLE_I.items():
         lines.append(f"| {name} | " + " | ".join(f"{figures[t]:.3f}" if t in figures else "—" for t in t1)
@@ -345,7 +365,7 @@ def paper_tables(summaries: list[CellSummary], config: EvalConfig) -> str:
     t2 = [(c, "hard") for c in TABLE_II_CATEGORIES]
     lines.append("| method | " + " | ".join(c for c, _ in t2) + " | decision ms |")
     lines.append("|" + " --- |" * (len(t2) + 2))
-    for policy in config.policies:
+    for policy in _policies_of(summaries):
         lines.append(f"| {policy} | " + " | ".join(cell(policy, c, d) for c, d in t2) + f" | {decision(policy, t2)} |")
     for name, figures in PAPER_TABLE_II.items():
         lines.append(f"| {name} | " + " | ".join(f"{figures[c]:.3f}" if c in figures else "—" for c, _ in t2) + " | — |")
@@ -382,7 +402,9 @@ def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = [(c, d) for c in config.categories for d in config.difficulties]
+    tasks = _tasks_of(summaries)
+    if not tasks:
+        return
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False, sharey=True)
     for ax, (c, d) in zip(axes[0], tasks):
         for s in summaries:
