@@ -136,6 +136,23 @@ def store_attrs(config: GenerationConfig) -> dict:
     }
 
 
+# What a store's samples depend on; one store holds samples of one of each.
+_GENERATION_SECTIONS = ("generation", "physics", "camera")
+
+
+def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
+    """Refuse to append to a store made with other generation options, physics or camera.
+
+    Its attributes describe every sample in it; mixed samples would make them untrue.
+    """
+    changed = [f"{section}.{key}={stored[section].get(key)!r}, not {value!r}"
+               for section in _GENERATION_SECTIONS if section in stored
+               for key, value in attrs[section].items() if stored[section].get(key) != value]
+    if changed:
+        raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
+                          "(they are in its zarr.json) or choose another --out")
+
+
 def _ray_worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
     _init_worker()
     return _worker(args)
@@ -187,7 +204,9 @@ def generate(
     """
     seeds = list(seeds)
     check_split(seeds, "train")
-    store = DataStore.create_or_open(out, config.image_height, config.image_width, store_attrs(config))
+    attrs = store_attrs(config)
+    store = DataStore.create_or_open(out, config.image_height, config.image_width, attrs)
+    check_same_generation(out, store.attrs, attrs)
     done = store.scene_seeds()
     todo = [s for s in seeds if s not in done]
     t0 = time.perf_counter()

@@ -1,5 +1,7 @@
 """Training data (generation, store, pruning) and training of both networks."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -248,6 +250,10 @@ def test_generation_labels_real_pulls_and_resumes(tmp_path):
     assert sorted(again.scene_seeds()) == [3, 4]  # seed 3 was not generated twice
     with pytest.raises(ConfigError, match="training seeds"):
         generate(tmp_path / "gen", [1_000_001], config)
+    # Other options would make the store's description of its samples untrue: refused, nothing appended.
+    with pytest.raises(ConfigError, match="generation.pulls_per_scene=2, not 3"):
+        generate(tmp_path / "gen", [5], replace(config, pulls_per_scene=3))
+    assert sorted(DataStore.open(tmp_path / "gen").scene_seeds()) == [3, 4]
 
 
 def test_generation_through_a_local_ray_instance_matches_the_local_workers(tmp_path):
