@@ -249,11 +249,12 @@ class SimCell:
         m, d = self.model, self.data
         total = np.zeros(3)
         f6 = np.zeros(6)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if con.geom[0] != self._tip_geom and con.geom[1] != self._tip_geom:
-                continue
-            mujoco.mj_contactForce(m, d, i, f6)
+        # Find the tip's few contacts with array ops: a crumpled garment has hundreds of
+        # self-contacts, and a Python loop over them cost ~10 % of a simulated step.
+        geoms = d.contact.geom[: d.ncon]
+        for i in np.nonzero((geoms == self._tip_geom).any(axis=1))[0]:
+            con = d.contact[int(i)]
+            mujoco.mj_contactForce(m, d, int(i), f6)
             # contact frame rows: normal, tangent1, tangent2; force acts on geom[1]
             world = con.frame.reshape(3, 3).T @ f6[:3]
             total += world if con.geom[1] == self._tip_geom else -world
@@ -261,8 +262,7 @@ class SimCell:
 
     def tip_touches_garment(self) -> bool:
         d = self.data
-        for i in range(d.ncon):
-            con = d.contact[i]
-            if self._tip_geom in (con.geom[0], con.geom[1]) and self._flex_id in (con.flex[0], con.flex[1]):
-                return True
-        return False
+        n = d.ncon
+        tip = (d.contact.geom[:n] == self._tip_geom).any(axis=1)
+        garment = (d.contact.flex[:n] == self._flex_id).any(axis=1)
+        return bool((tip & garment).any())
