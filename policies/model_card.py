@@ -63,7 +63,13 @@ def _training_section(extra: dict, network: dict) -> list[str]:
     return lines
 
 
-def _evaluation_section(eval_dirs: list[Path]) -> list[str]:
+# The eval setting that names each kind's weights, and the file name it ships as.
+_EVAL_CHECKPOINT_KEY = {"action_field": ("checkpoint", "action_field.pt"),
+                        "spatial_action_map": ("sam_checkpoint", "spatial_action_map.pt")}
+
+
+def _evaluation_section(eval_dirs: list[Path], kind: str = "action_field") -> list[str]:
+    key, shipped_name = _EVAL_CHECKPOINT_KEY[kind]
     lines = ["## Evaluation", ""]
     for folder in eval_dirs:
         results = folder / "results.md"
@@ -72,8 +78,8 @@ def _evaluation_section(eval_dirs: list[Path]) -> list[str]:
             raise FileNotFoundError(f"{results} does not exist; run `robot-app eval --out {folder}` first")
         settings = json.loads(config.read_text()) if config.exists() else {}
         lines += [f"From `{folder}`" + (f" (config: `{settings}`)" if settings else "") + ":", ""]
-        if settings.get("checkpoint") and Path(settings["checkpoint"]).name != "action_field.pt":
-            lines += [f"The action field was evaluated from the training checkpoint `{settings['checkpoint']}`; "
+        if settings.get(key) and Path(settings[key]).name != shipped_name:
+            lines += [f"The {kind} network was evaluated from the training checkpoint `{settings[key]}`; "
                       "this file holds the same weights in fp16.", ""]
         lines += [results.read_text().strip(), ""]
     return lines
@@ -96,7 +102,7 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
            "validation scenes):", "", *figure_lines, ""] if figure_lines else []),
-        *(_evaluation_section(eval_dirs) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
+        *(_evaluation_section(eval_dirs, payload.get("kind", "action_field")) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
     ]
     path.write_text("\n".join(lines))
     return path

@@ -289,3 +289,21 @@ def test_rim_outwardness_tells_an_outward_field_from_a_constant_one():
     assert edge_outwardness(outward, mask) == pytest.approx(1.0, abs=1e-6)
     assert edge_outwardness(inward, mask) == pytest.approx(-1.0, abs=1e-6)
     assert abs(edge_outwardness(constant, mask)) < 0.05
+
+
+@pytest.mark.parametrize("kind, key, shipped", [("action_field", "checkpoint", "action_field.pt"),
+                                                ("spatial_action_map", "sam_checkpoint", "spatial_action_map.pt")])
+def test_the_model_card_says_when_its_evaluation_ran_on_the_training_checkpoint(tmp_path, kind, key, shipped):
+    import json
+
+    from policies.model_card import write_model_card
+
+    evaluated = tmp_path / "eval"
+    evaluated.mkdir()
+    (evaluated / "results.md").write_text("| policy | towel easy |")
+    payload = {"kind": kind, "extra": {}, "network": {}}
+    (evaluated / "config.json").write_text(json.dumps({key: "runs/x/last.pt"}))
+    card = write_model_card(tmp_path / "card.md", shipped, payload, [evaluated]).read_text()
+    assert f"The {kind} network was evaluated from the training checkpoint `runs/x/last.pt`" in card
+    (evaluated / "config.json").write_text(json.dumps({key: f"policies/checkpoints/{shipped}"}))
+    assert "training checkpoint" not in write_model_card(tmp_path / "card.md", shipped, payload, [evaluated]).read_text()
