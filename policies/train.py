@@ -77,6 +77,24 @@ def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def held_out(seeds: np.ndarray, fraction: float, split_seed: int = 0) -> np.ndarray:
+    """Which scenes (by their seeds) are validation scenes.
+
+    Each scene's lot is drawn from its own seed, so a store that grows keeps
+    its held-out scenes held out: a resumed or fine-tuned run never
+    validates on scenes it trained on. At least one scene is held out and
+    one trained on when there are two or more.
+    """
+    draws = np.array([np.random.default_rng([int(s), split_seed, 97]).random() for s in seeds])
+    out = draws < fraction
+    if len(seeds) > 1 and fraction > 0:
+        if not out.any():
+            out[np.argmin(draws)] = True
+        if out.all():
+            out[np.argmax(draws)] = False
+    return out
+
+
 def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(N, H, W, 3) images with a random per-channel and overall gain each (labels unchanged)."""
     n = len(rgb)
@@ -99,10 +117,9 @@ class TrainingData:
         self.scene = samples["scene"][kept]
         self.action = samples["action"][kept].astype(np.float32)
         self.label = labels[kept]
-        rng = np.random.default_rng(config.seed)
         scene_ids = np.unique(self.scene)
-        n_val = max(1, int(round(config.val_fraction * len(scene_ids)))) if len(scene_ids) > 1 else 0
-        val_scenes = set(rng.choice(scene_ids, n_val, replace=False).tolist()) if n_val else set()
+        val_scenes = set(scene_ids[held_out(self.scene_seed[scene_ids], config.val_fraction, config.seed)].tolist())
+        self.val_seeds = sorted(int(self.scene_seed[i]) for i in val_scenes)
         is_val = np.array([s in val_scenes for s in self.scene], bool)
         self.train_idx = np.flatnonzero(~is_val)
         self.val_idx = np.flatnonzero(is_val)
@@ -290,7 +307,7 @@ def train(
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
-                          "scenes": int(store.n_scenes)}}
+                          "scenes": int(store.n_scenes), "validation_seeds": data.val_seeds}}
         if started_from is not None:
             extra["init_from"] = started_from
         save_checkpoint(last, net, extra, optimizer=optimizer)

@@ -51,6 +51,29 @@ def test_store_appends_scenes_with_no_samples_and_truncates_a_half_written_scene
         DataStore.create_or_open(tmp_path / "d", 64, 64, {})
 
 
+def test_held_out_scenes_stay_held_out_when_the_store_grows(tmp_path):
+    from policies.train import held_out
+
+    seeds = np.arange(0, 400)
+    first = held_out(seeds[:200], 0.1, 0)
+    grown = held_out(seeds, 0.1, 0)
+    assert np.array_equal(first, grown[:200])  # each scene's lot is its own
+    assert 0.05 < grown.mean() < 0.15
+    assert not np.array_equal(grown, held_out(seeds, 0.1, 1))  # the split seed draws another split
+    assert held_out(np.array([5, 6]), 0.1).sum() == 1  # always one of each, given two scenes
+    assert held_out(np.array([5, 6]), 0.99).sum() == 1
+    # Through the store: the grown store's validation scenes include the first one's.
+    rng = np.random.default_rng(0)
+    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {})
+    for seed in range(30):
+        store.append_scene(_scene(seed, 2, rng))
+    before = TrainingData(DataStore.open(tmp_path / "d"), TrainConfig(val_fraction=0.2)).val_seeds
+    for seed in range(30, 60):
+        store.append_scene(_scene(seed, 2, rng))
+    after = TrainingData(DataStore.open(tmp_path / "d"), TrainConfig(val_fraction=0.2)).val_seeds
+    assert before and set(before) <= set(after) and len(after) > len(before)
+
+
 def test_pruning_drops_negatives_and_keeps_a_share_of_low_values():
     labels = np.array([-0.1, -0.001] + [0.001] * 1000 + [0.05] * 10)
     kept = prune_indices(labels, PruneConfig(low_threshold=0.005, keep_low_fraction=0.3))
