@@ -50,12 +50,14 @@ def matmul_gflops(threads: int, n: int = 1024, repeats: int = 10) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def bench_decision(name: str, policy, frame, mask, repeats: int) -> DecisionBench:
-    times = time_ms(lambda: policy.act(frame, mask, k=20), repeats)
+def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3) -> DecisionBench:
+    times = time_ms(lambda: policy.act(frame, mask, k=20), repeats, warmup)
     flops = None
     net = getattr(policy, "net", None)
     if net is not None and hasattr(policy, "network_input"):
-        # A mirror-averaged action field runs four images through the network per decision.
-        flops = network_flops(net, policy.network_input(frame.rgb)) * getattr(policy, "views", 1)
+        # Every image of a decision costs the same: count one, times the images (the spatial
+        # action map's whole stack; four for a mirror-averaged action field).
+        x = policy.network_input(frame.rgb)
+        flops = network_flops(net, x[:1]) * len(x) * getattr(policy, "views", 1)
     return DecisionBench(name, statistics.median(times), float(np.percentile(times, 10)),
                          float(np.percentile(times, 90)), flops)

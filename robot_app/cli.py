@@ -421,7 +421,9 @@ def bench_policy(
         results = {}
         for name, policy in (("action_field", field), ("af_single", single), ("spatial_map", sam),
                              ("heuristic", HeuristicPolicy())):
-            b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if name == "spatial_map" else repeats)
+            # The spatial action map takes seconds a decision: fewer repeats, one warm-up call.
+            slow = name == "spatial_map"
+            b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if slow else repeats, warmup=1 if slow else 3)
             results[name] = b
             flops = f"{b.flops / 1e9:14.3f}" if b.flops else f"{'-':>14}"
             rate = f"{b.gflops_per_s():16.1f}" if b.flops else f"{'-':>16}"

@@ -10,8 +10,9 @@ from trials.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, r
 
 
 def test_policies_share_each_scene_and_a_rerun_resumes(tmp_path):
+    # A coarse mesh: what is tested is the bookkeeping, not the physics.
     config = EvalConfig(policies=("heuristic", "random"), categories=("towel",), difficulties=("easy",), scenes=1,
-                        max_actions=2, plateau_actions=0, workers=1)
+                        max_actions=2, plateau_actions=0, workers=1, vertices=200)
     rows = evaluate(tmp_path, config)
     assert sorted(r["policy"] for r in rows) == ["heuristic", "random"]
     # Both started from the same crumpled state.
@@ -80,7 +81,7 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
 
 def test_eval_writes_the_weights_it_used(tmp_path):
     config = EvalConfig(policies=("heuristic",), categories=("towel",), difficulties=("easy",), scenes=1,
-                        max_actions=1, plateau_actions=0, workers=1)
+                        max_actions=1, plateau_actions=0, workers=1, vertices=200)
     evaluate(tmp_path, config)
     saved = json.loads((tmp_path / "config.json").read_text())
     assert saved["max_actions"] == 1 and saved["weights"] == {}
