@@ -43,6 +43,19 @@ class GenerationConfig:
     image_width: int = 128
     image_height: int = 96
     random_appearance: bool = True
+    # Share of pulls whose direction is drawn within outward_spread_deg of "outward" (from
+    # the garment's centroid through the start pixel) instead of uniformly. 0 is the paper's
+    # uniform sampling. Why more: the policy pulls along its field, which points outward, and
+    # the score learns from pulls near that direction; uniform sampling spends ~3/4 of the
+    # simulator's time on pulls that teach it little (README, "Data").
+    outward_fraction: float = 0.0
+    outward_spread_deg: float = 60.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.outward_fraction <= 1.0:
+            raise ConfigError(f"outward_fraction {self.outward_fraction} is not a share; give 0 to 1")
+        if not 0.0 < self.outward_spread_deg <= 180.0:
+            raise ConfigError(f"outward_spread_deg {self.outward_spread_deg} must lie in (0, 180]")
 
 
 def scene_plan(seed: int, config: GenerationConfig) -> tuple[str, str]:
@@ -51,6 +64,17 @@ def scene_plan(seed: int, config: GenerationConfig) -> tuple[str, str]:
     category = config.categories[int(rng.integers(len(config.categories)))]
     difficulty = "hard" if rng.random() < config.hard_fraction else "easy"
     return category, difficulty
+
+
+def pull_direction(rng: np.random.Generator, outward_px: np.ndarray, config: GenerationConfig) -> float:
+    """A pull's image angle: uniform, or with probability ``outward_fraction`` near outward."""
+    if config.outward_fraction == 0.0:
+        return float(rng.uniform(-np.pi, np.pi))  # the paper's sampling, and the same draws as before the option
+    if rng.random() < config.outward_fraction and np.any(outward_px):
+        spread = np.radians(config.outward_spread_deg)
+        angle = np.arctan2(outward_px[1], outward_px[0]) + rng.uniform(-spread, spread)
+        return float(np.angle(np.exp(1j * angle)))  # wrapped to (-pi, pi]
+    return float(rng.uniform(-np.pi, np.pi))
 
 
 def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
@@ -74,6 +98,7 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                 return None
             cov0, iou0 = cell.coverage(), iou(mask, target)
             ys, xs = np.nonzero(mask)
+            centroid = np.array([xs.mean(), ys.mean()])
             d_lo, d_hi = spec.d_range_px
             m_per_px = spec.metres_per_px(camera.intrinsics(), camera.height_m)
             rows: dict[str, list] = {k: [] for k in ("action", "coverage_delta", "iou_delta", "slid_m", "contact")}
@@ -82,7 +107,7 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                 pick = int(rng.integers(len(xs)))
                 # Sub-pixel start inside the chosen pixel.
                 x_px, y_px = xs[pick] + rng.uniform(-0.5, 0.5), ys[pick] + rng.uniform(-0.5, 0.5)
-                theta = float(rng.uniform(-np.pi, np.pi))
+                theta = pull_direction(rng, np.array([x_px, y_px]) - centroid, config)
                 d_px = float(rng.uniform(d_lo, d_hi))
                 start = pixel_to_table(x_px, y_px, intr, T_base_camera)
                 # Image theta (y down) to table theta (y up): mirror the angle.
@@ -145,9 +170,13 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
 
     Its attributes describe every sample in it; mixed samples would make them untrue.
     """
-    changed = [f"{section}.{key}={stored[section].get(key)!r}, not {value!r}"
+    # A generation option added later than the store was made with its default's behaviour.
+    defaults = asdict(GenerationConfig())
+    before_the_key = {"generation": {k: defaults[k] for k in ("outward_fraction", "outward_spread_deg")}}
+    changed = [f"{section}.{key}={stored[section].get(key, before_the_key.get(section, {}).get(key))!r}, not {value!r}"
                for section in _GENERATION_SECTIONS if section in stored
-               for key, value in attrs[section].items() if stored[section].get(key) != value]
+               for key, value in attrs[section].items()
+               if stored[section].get(key, before_the_key.get(section, {}).get(key)) != value]
     if changed:
         raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
                           "(they are in its zarr.json) or choose another --out")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -102,12 +102,28 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(rgb.astype(np.float32) * gains, 0, 255)
 
 
-class TrainingData:
-    """Everything in memory: the store's images are small (128x96)."""
+def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The scenes and samples of several stores as one (each sample's scene index shifted)."""
+    shapes = {store.image_shape for store in stores}
+    if len(shapes) > 1:
+        raise ConfigError(f"the stores hold images of different sizes {sorted(shapes)}; train on stores of one resolution")
+    parts = [(store.read_scenes(), store.read_samples()) for store in stores]
+    seeds = np.concatenate([scenes["seed"] for scenes, _ in parts])
+    if len(np.unique(seeds)) < len(seeds):
+        raise ConfigError("the stores share scene seeds: the same scene would be trained on twice; "
+                          "generate the other store from other seeds (--start-seed)")
+    offsets = np.cumsum([0] + [len(scenes["seed"]) for scenes, _ in parts[:-1]])
+    scenes = {k: np.concatenate([sc[k] for sc, _ in parts]) for k in parts[0][0]}
+    samples = {k: np.concatenate([sm[k] + (off if k == "scene" else 0) for (_, sm), off in zip(parts, offsets)])
+               for k in parts[0][1]}
+    return scenes, samples
 
-    def __init__(self, store: DataStore, config: TrainConfig) -> None:
-        scenes = store.read_scenes()
-        samples = store.read_samples()
+
+class TrainingData:
+    """Everything in memory: the stores' images are small (128x96)."""
+
+    def __init__(self, store: DataStore | Sequence[DataStore], config: TrainConfig) -> None:
+        scenes, samples = read_stores([store] if isinstance(store, DataStore) else list(store))
         self.rgb = scenes["rgb"]
         self.mask = scenes["mask"]
         self.scene_seed = scenes["seed"]
@@ -227,7 +243,7 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
 
 
 def train(
-    store_path: Path,
+    store_path: Path | Sequence[Path],
     out_dir: Path,
     config: TrainConfig = TrainConfig(),
     network: NetworkConfig | None = None,
@@ -247,9 +263,10 @@ def train(
     epoch_lr(config, 0)  # refuses an unknown schedule before any work
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
-    store = DataStore.open(store_path)
-    h, w = store.image_shape
-    data = TrainingData(store, config)
+    store_paths = [Path(store_path)] if isinstance(store_path, (str, Path)) else [Path(p) for p in store_path]
+    stores = [DataStore.open(path) for path in store_paths]
+    h, w = stores[0].image_shape
+    data = TrainingData(stores, config)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     last = out_dir / "last.pt"
@@ -306,8 +323,9 @@ def train(
             row["val_edge_outwardness"] = edge_outwardness(predict_maps(net, data.rgb[rim_scenes]), data.mask[rim_scenes])
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
-                 "data": {"store": str(store_path), "samples": int(len(data.raw_labels)), "kept": int(len(data.label)),
-                          "scenes": int(store.n_scenes), "validation_seeds": data.val_seeds}}
+                 "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
+                          "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
+                          "validation_seeds": data.val_seeds}}
         if started_from is not None:
             extra["init_from"] = started_from
         save_checkpoint(last, net, extra, optimizer=optimizer)

@@ -149,6 +149,8 @@ def data_generate(
     categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
     pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
     hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    outward_fraction: Annotated[float, typer.Option(help="Share of pulls aimed within --outward-spread-deg of outward (centroid to start) instead of uniformly; 0 is the paper's uniform sampling.")] = 0.0,
+    outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward pulls' direction range, degrees.")] = 60.0,
     workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 2,
     ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here with --workers CPUs.")] = None,
     width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
@@ -168,6 +170,7 @@ def data_generate(
     config = GenerationConfig(
         categories=cats, hard_fraction=hard_fraction, pulls_per_scene=pulls_per_scene,
         vertices=vertices, image_width=width, image_height=height,
+        outward_fraction=outward_fraction, outward_spread_deg=outward_spread_deg,
     )
     bar = tqdm(total=scenes, unit="scene", dynamic_ncols=True)
 
@@ -436,7 +439,7 @@ def bench_policy(
 
 @app.command("train")
 def train_cmd(
-    data: Annotated[Path, typer.Option(help="Zarr store written by `robot-app data generate`.")],
+    data: Annotated[list[Path], typer.Option(help="Zarr store written by `robot-app data generate`; repeat to train on several.")],
     out: Annotated[Path, typer.Option(help="Folder for checkpoints and loss curves.")] = Path("runs/train"),
     config: Annotated[Optional[Path], typer.Option(help="TOML config (default configs/train_default.toml).")] = None,
     epochs: Annotated[Optional[int], typer.Option(help="Override [train] epochs.")] = None,

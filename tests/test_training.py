@@ -1,6 +1,7 @@
 """Training data (generation, store, pruning) and training of both networks."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -72,6 +73,56 @@ def test_held_out_scenes_stay_held_out_when_the_store_grows(tmp_path):
         store.append_scene(_scene(seed, 2, rng))
     after = TrainingData(DataStore.open(tmp_path / "d"), TrainConfig(val_fraction=0.2)).val_seeds
     assert before and set(before) <= set(after) and len(after) > len(before)
+
+
+def test_outward_pulls_aim_near_outward_and_the_default_stays_uniform():
+    from policies.datagen import pull_direction
+
+    outward = np.array([0.0, -10.0])  # straight up in the image
+    biased = GenerationConfig(outward_fraction=1.0, outward_spread_deg=30.0)
+    angles = np.array([pull_direction(np.random.default_rng(i), outward, biased) for i in range(300)])
+    assert np.all(np.abs(angles - (-np.pi / 2)) <= np.radians(30.0) + 1e-9)
+    # The default is the paper's uniform draw, the very same numbers as before the option existed.
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    assert [pull_direction(rng_a, outward, GenerationConfig()) for _ in range(5)] == [
+        float(rng_b.uniform(-np.pi, np.pi)) for _ in range(5)]
+    mixed = GenerationConfig(outward_fraction=0.5, outward_spread_deg=30.0)
+    near = [abs(pull_direction(np.random.default_rng(i), outward, mixed) + np.pi / 2) <= np.radians(30) for i in range(400)]
+    assert 0.5 < np.mean(near) < 0.7  # half aimed, plus the uniform ones that land near by chance (1/12 of them)
+    with pytest.raises(ConfigError, match="is not a share"):
+        GenerationConfig(outward_fraction=1.5)
+
+
+def test_a_store_from_before_the_outward_option_resumes_as_uniform():
+    from policies.datagen import check_same_generation, store_attrs
+
+    old = store_attrs(GenerationConfig())
+    for key in ("outward_fraction", "outward_spread_deg"):
+        del old["generation"][key]
+    check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))  # uniform, as it was made
+    with pytest.raises(ConfigError, match="outward_fraction=0.0, not 0.7"):
+        check_same_generation(Path("old"), old, store_attrs(GenerationConfig(outward_fraction=0.7)))
+
+
+def test_training_data_joins_several_stores(tmp_path):
+    rng = np.random.default_rng(0)
+    paths = []
+    for name, seeds in (("a", range(0, 4)), ("b", range(10, 13))):
+        store = DataStore.create_or_open(tmp_path / name, 96, 128, {})
+        for seed in seeds:
+            store.append_scene(_scene(seed, 5, rng))
+        paths.append(tmp_path / name)
+    stores = [DataStore.open(p) for p in paths]
+    data = TrainingData(stores, TrainConfig(prune=PruneConfig(drop_negative=False, keep_low_fraction=1.0)))
+    assert len(data.rgb) == 7 and len(data.label) == 35
+    # A sample of the second store points at its own image.
+    second = stores[1].read_samples()
+    np.testing.assert_array_equal(data.scene[20:], second["scene"] + 4)
+    np.testing.assert_array_equal(data.rgb[4], stores[1].read_scenes()["rgb"][0])
+    store = DataStore.create_or_open(tmp_path / "c", 96, 128, {})
+    store.append_scene(_scene(2, 5, rng))  # seed 2 is in store a too
+    with pytest.raises(ConfigError, match="share scene seeds"):
+        TrainingData([stores[0], DataStore.open(tmp_path / "c")], TrainConfig())
 
 
 def test_pruning_drops_negatives_and_keeps_a_share_of_low_values():
