@@ -37,8 +37,9 @@ def eval_cmd(
     from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
-    from robot_app.trial_setup import POLICIES
-    from trials.evaluation import EvalConfig, evaluate, markdown_table, summarize, write_reports
+    from policies.base import ACTION_FIELD_POLICIES
+    from robot_app.trial_setup import POLICIES, make_policy
+    from trials.evaluation import EvalConfig, checkpoint_path, evaluate, markdown_table, summarize, write_reports
 
     config = EvalConfig(
         policies=_names(policies, POLICIES, "policy"),
@@ -49,11 +50,6 @@ def eval_cmd(
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
     )
-    from robot_app.trial_setup import make_policy
-    from trials.evaluation import checkpoint_path
-
-    from policies.base import ACTION_FIELD_POLICIES
-
     for name in (*ACTION_FIELD_POLICIES, "spatial_action_map"):
         if name in config.policies:
             make_policy(name, 0, checkpoint_path(name, config))  # a missing checkpoint fails here, before any scene runs
