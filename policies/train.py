@@ -379,24 +379,28 @@ def write_curves(out_dir: Path, history: list[dict]) -> None:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(history)
+    # A panel per loss term the run has (the baseline has no angle term), then the rim diagnostic.
+    terms = [t for t in ("total", "L_a", "L_angle") if f"train_{t}" in keys or f"val_{t}" in keys]
     rim = "val_edge_outwardness" in keys
-    fig, axes = plt.subplots(1, 4 if rim else 3, figsize=(17 if rim else 13, 3.6))
+    panels = len(terms) + rim
+    fig, axes = plt.subplots(1, panels, figsize=(4.3 * panels, 3.6), squeeze=False)
+    axes = axes[0]
     epochs = [r["epoch"] for r in history]
-    if rim:
-        axes[3].plot(epochs, [r.get("val_edge_outwardness", np.nan) for r in history], color="tab:green")
-        axes[3].set_title("pull field outwardness on the rim (val)")
-        axes[3].set_xlabel("epoch")
-        axes[3].set_ylim(-1, 1)
-    for ax, term in zip(axes, ("total", "L_a", "L_angle")):
+    for ax, term in zip(axes, terms):
         for split in ("train", "val"):
             key = f"{split}_{term}"
             if key in keys:
                 ax.plot(epochs, [r.get(key, np.nan) for r in history], label=split)
         ax.set_title(term)
         ax.set_xlabel("epoch")
-        if ax.lines:  # the baseline has no angle term
-            ax.set_yscale("log")
-            ax.legend()
+        ax.set_yscale("log")
+        ax.legend()
+    if rim:
+        ax = axes[len(terms)]
+        ax.plot(epochs, [r.get("val_edge_outwardness", np.nan) for r in history], color="tab:green")
+        ax.set_title("pull field outwardness on the rim (val)")
+        ax.set_xlabel("epoch")
+        ax.set_ylim(-1, 1)
     fig.tight_layout()
     fig.savefig(out_dir / "loss_curves.png", dpi=90)
     plt.close(fig)
