@@ -46,7 +46,7 @@ def test_render_shapes_units_and_mask_agree():
 
 
 def test_seeded_crumple_is_reproducible_and_seeds_differ():
-    cell = SimCell(catalogue_outline("towel"))
+    cell = SimCell(catalogue_outline("towel"), target_vertices=200)  # coarse: quicker, as reproducible
     crumple(cell, "easy", 7)
     first = cell.vertices.copy()
     crumple(cell, "easy", 7)
