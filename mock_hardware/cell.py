@@ -250,7 +250,7 @@ class SimCell:
         total = np.zeros(3)
         f6 = np.zeros(6)
         # Find the tip's few contacts with array ops: a crumpled garment has hundreds of
-        # self-contacts, and a Python loop over them cost ~10 % of a simulated step.
+        # self-contacts, and a Python loop over them cost 3-5 % of a pull (more under load).
         geoms = d.contact.geom[: d.ncon]
         for i in np.nonzero((geoms == self._tip_geom).any(axis=1))[0]:
             con = d.contact[int(i)]

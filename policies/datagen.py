@@ -163,6 +163,8 @@ def store_attrs(config: GenerationConfig) -> dict:
 
 # What a store's samples depend on; one store holds samples of one of each.
 _GENERATION_SECTIONS = ("generation", "physics", "camera")
+# Options added after stores were made: such a store was made with the default's behaviour.
+_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0}}
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
@@ -170,13 +172,14 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
 
     Its attributes describe every sample in it; mixed samples would make them untrue.
     """
-    # A generation option added later than the store was made with its default's behaviour.
-    defaults = asdict(GenerationConfig())
-    before_the_key = {"generation": {k: defaults[k] for k in ("outward_fraction", "outward_spread_deg")}}
-    changed = [f"{section}.{key}={stored[section].get(key, before_the_key.get(section, {}).get(key))!r}, not {value!r}"
-               for section in _GENERATION_SECTIONS if section in stored
-               for key, value in attrs[section].items()
-               if stored[section].get(key, before_the_key.get(section, {}).get(key)) != value]
+    changed = []
+    for section in _GENERATION_SECTIONS:
+        if section not in stored:
+            continue
+        for key, value in attrs[section].items():
+            before = stored[section].get(key, _BEFORE_THE_KEY.get(section, {}).get(key))
+            if before != value:
+                changed.append(f"{section}.{key}={before!r}, not {value!r}")
     if changed:
         raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
                           "(they are in its zarr.json) or choose another --out")
