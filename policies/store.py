@@ -172,3 +172,20 @@ class DataStore:
             out["rgb"] = self.group["scenes/rgb"][:s]
             out["mask"] = self.group["scenes/mask"][:s]
         return out
+
+
+def label_summary(store: DataStore, first_scenes: int | None = None, label: str = "coverage_delta") -> dict:
+    """Counts and the label's distribution over the store's first ``first_scenes`` scenes (all by default)."""
+    n = store.n_scenes if first_scenes is None else min(first_scenes, store.n_scenes)
+    scenes, samples = store.read_scenes(with_images=False), store.read_samples()
+    values = samples[label][samples["scene"] < n]
+    difficulty = scenes["difficulty"][:n]
+    return {
+        "scenes": int(n),
+        "pulls": int(len(values)),
+        "hard_scenes": int(np.sum(difficulty == DIFFICULTY_CODES.index("hard"))),
+        "mean": float(values.mean()) if len(values) else float("nan"),
+        "sd": float(values.std()) if len(values) else float("nan"),
+        "share_gain": float(np.mean(values > 0.005)) if len(values) else float("nan"),
+        "share_loss": float(np.mean(values < -0.005)) if len(values) else float("nan"),
+    }

@@ -184,6 +184,23 @@ def data_generate(
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
 
+@data_app.command("summary")
+def data_summary(
+    store: Annotated[Path, typer.Argument(help="Zarr store written by `robot-app data generate`.")],
+    first_scenes: Annotated[Optional[int], typer.Option(help="Only the store's first N scenes.")] = None,
+) -> None:
+    """Scenes, pulls and the distribution of their coverage gains, with the options the store was made with."""
+    from policies.store import DataStore, label_summary
+
+    opened = DataStore.open(store)
+    s = label_summary(opened, first_scenes)
+    typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard), {s['pulls']} labelled pulls")
+    typer.echo(f"coverage gain: mean {s['mean']:+.4f}, sd {s['sd']:.4f}; {s['share_gain']:.0%} gain over 0.005, "
+               f"{s['share_loss']:.0%} lose over 0.005")
+    generation = dict(opened.attrs).get("generation", {})
+    typer.echo("made with: " + ", ".join(f"{k}={v}" for k, v in generation.items()))
+
+
 camera_app = typer.Typer(help="The RealSense camera.", no_args_is_help=True)
 app.add_typer(camera_app, name="camera")
 

@@ -381,3 +381,18 @@ def test_the_model_card_says_when_its_evaluation_ran_on_the_training_checkpoint(
     assert f"The {kind} network was evaluated from the training checkpoint `runs/x/last.pt`" in card
     (evaluated / "config.json").write_text(json.dumps({key: f"policies/checkpoints/{shipped}"}))
     assert "training checkpoint" not in write_model_card(tmp_path / "card.md", shipped, payload, [evaluated]).read_text()
+
+
+def test_data_summary_counts_the_first_scenes_and_their_gains(synthetic_store):
+    from policies.store import label_summary
+    from robot_app.cli import app
+    from typer.testing import CliRunner
+
+    store = DataStore.open(synthetic_store)
+    gains = store.read_samples()["coverage_delta"]
+    first = label_summary(store, first_scenes=2)
+    assert first["scenes"] == 2 and first["pulls"] == 20 and first["hard_scenes"] == 2
+    assert first["mean"] == pytest.approx(gains[:20].mean())
+    assert first["share_gain"] == pytest.approx(np.mean(gains[:20] > 0.005))
+    result = CliRunner().invoke(app, ["data", "summary", str(synthetic_store)])
+    assert result.exit_code == 0 and "6 scenes (6 hard), 60 labelled pulls" in result.stdout
