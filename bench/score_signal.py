@@ -30,13 +30,6 @@ from policies.store import DataStore
 NEAR = np.cos(np.radians(45.0))
 
 
-class _Image:
-    """The heuristic reads only ``frame.rgb``'s presence; the mask is what it uses."""
-
-    def __init__(self, rgb: np.ndarray) -> None:
-        self.rgb = rgb
-
-
 def pull_scores(store: DataStore, first_scene: int, policy: ActionFieldPolicy) -> np.ndarray:
     """Rows (gain, cos to outward, cos to the field, field score, heuristic score or nan)."""
     scenes, samples = store.read_scenes(), store.read_samples()
@@ -47,7 +40,7 @@ def pull_scores(store: DataStore, first_scene: int, policy: ActionFieldPolicy) -
         if not mask.any():
             continue
         maps = policy.maps(rgb)
-        heuristic_score = heuristic.act(_Image(rgb), mask).field.score
+        heuristic_score = heuristic.act(None, mask).field.score  # it reads the mask only, no frame
         ys, xs = np.nonzero(mask)
         cy, cx = ys.mean(), xs.mean()
         for j in np.flatnonzero(samples["scene"] == i):
