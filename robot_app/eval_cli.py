@@ -32,6 +32,8 @@ def eval_cmd(
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     sam_checkpoint: Annotated[Optional[Path], typer.Option(
         help="Spatial-action-map checkpoint (default: policies/checkpoints/spatial_action_map.pt).")] = None,
+    replace: Annotated[bool, typer.Option(
+        help="Results in OUT of a named policy made with other weights are moved to OUT/replaced/ and run again.")] = False,
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
     from tqdm import tqdm
@@ -59,7 +61,7 @@ def eval_cmd(
         bar.n = done
         bar.refresh()
 
-    rows = evaluate(out, config, progress)
+    rows = evaluate(out, config, progress, replace=replace)
     bar.close()
     written = write_reports(out, rows, config)
     typer.echo(markdown_table(summarize(rows, config), config))

@@ -79,6 +79,29 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
     check_resumable(tmp_path, replace(config, repeat_radius_px=0.0), {"action_field": "aaaa"})
 
 
+def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_path):
+    from trials.evaluation import check_resumable, set_aside, stale_policies, trial_folder
+
+    rows = [{"policy": p, "category": "tshirt", "difficulty": "hard", "seed": s, "coverages": [0.4, 0.5]}
+            for p in ("action_field", "heuristic") for s in (1, 2)]
+    (tmp_path / RESULTS_NAME).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for r in rows:
+        trial_folder(tmp_path, r).mkdir(parents=True)
+        (trial_folder(tmp_path, r) / "trial.jsonl").write_text("{}\n")
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0,
+                                                      "weights": {"action_field": "aaaa"}}))
+    assert stale_policies(tmp_path, {"action_field": "aaaa"}) == {}
+    assert stale_policies(tmp_path, {"action_field": "bbbb", "spatial_action_map": "cccc"}) == {"action_field": "aaaa"}
+
+    assert set_aside(tmp_path, "action_field", "action_field_aaaa") == 2
+    assert [r["policy"] for r in read_results(tmp_path)] == ["heuristic", "heuristic"]
+    aside = tmp_path / "replaced" / "action_field_aaaa"
+    assert read_results(aside) == rows[:2]  # nothing recorded is lost
+    assert sorted(p.name for p in (aside / "trials").iterdir()) == ["tshirt_hard_1_action_field", "tshirt_hard_2_action_field"]
+    assert not trial_folder(tmp_path, rows[0]).exists() and trial_folder(tmp_path, rows[2]).exists()
+    check_resumable(tmp_path, EvalConfig(policies=("action_field", "heuristic")), {"action_field": "bbbb"})
+
+
 def test_eval_writes_the_weights_it_used(tmp_path):
     config = EvalConfig(policies=("heuristic",), categories=("towel",), difficulties=("easy",), scenes=1,
                         max_actions=1, plateau_actions=0, workers=1, vertices=200)

@@ -126,8 +126,48 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
         old = before.get("weights", {}).get(name)
         if name in done and old is not None and old != digest:
             raise ConfigError(f"{out} holds {name} results of other weights (sha256 {old}, now {digest}); "
-                              "choose another --out for this checkpoint")
+                              "choose another --out for this checkpoint, or pass --replace to set those "
+                              "results aside and run them again with these weights")
     return before
+
+
+def trial_folder(out: Path, row: dict) -> Path:
+    return Path(out) / "trials" / f"{row['category']}_{row['difficulty']}_{row['seed']}_{row['policy']}"
+
+
+def stale_policies(out: Path, weights: dict[str, str]) -> dict[str, str]:
+    """Policies with results in ``out`` made by other weights than ``weights``: name -> old hash."""
+    path = Path(out) / "config.json"
+    before = json.loads(path.read_text()).get("weights", {}) if path.exists() else {}
+    done = {r["policy"] for r in read_results(out)}
+    return {n: before[n] for n, digest in weights.items() if n in done and before.get(n) not in (None, digest)}
+
+
+def set_aside(out: Path, policy: str, tag: str) -> int:
+    """Move ``policy``'s rows and trial folders to OUT/replaced/TAG/; return the rows moved.
+
+    The rows are written there before they leave results.jsonl, and that
+    file is replaced in one rename, so a kill at any point loses nothing.
+    """
+    out = Path(out)
+    rows = read_results(out)
+    moved = [r for r in rows if r["policy"] == policy]
+    if not moved:
+        return 0
+    dest = out / "replaced" / tag
+    (dest / "trials").mkdir(parents=True, exist_ok=True)
+    with (dest / RESULTS_NAME).open("a") as fh:
+        fh.writelines(json.dumps(r) + "\n" for r in moved)
+        fh.flush()
+        os.fsync(fh.fileno())
+    for row in moved:
+        folder = trial_folder(out, row)
+        if folder.exists():
+            folder.rename(dest / "trials" / folder.name)
+    tmp = out / (RESULTS_NAME + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows if r["policy"] != policy))
+    os.replace(tmp, out / RESULTS_NAME)
+    return len(moved)
 
 
 def _policy(name: str, seed: int, config: EvalConfig):
@@ -140,7 +180,7 @@ def _policy(name: str, seed: int, config: EvalConfig):
     return _POLICIES[name]
 
 
-def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ...], trials_dir: Path) -> list[dict]:
+def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ...], out: Path) -> list[dict]:
     """Crumple one scene and run each policy in ``todo`` from that state."""
     from drivers.errors import RobotAppError
     from robot_app.sim_setup import make_sim_cell
@@ -157,11 +197,11 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     rows = []
     for name in todo:
         cell.restore(start)
-        folder = trials_dir / f"{category}_{difficulty}_{seed}_{name}"
+        row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
+        folder = trial_folder(out, row)
         runner = runner_on_cell(cell, setup, _policy(name, seed, config), folder,
                                 TrialConfig(stop=stop, rerun=False, repeat_radius_px=config.repeat_radius_px,
                                             repeat_min_gain=config.plateau_epsilon), echo=lambda _: None)
-        row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
         try:
             result = runner.run()
         except RobotAppError as exc:
@@ -184,11 +224,19 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Run what is not yet in ``out`` and return every row there."""
+def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None] | None = None,
+             replace: bool = False) -> list[dict]:
+    """Run what is not yet in ``out`` and return every row there.
+
+    With ``replace``, results of a named policy made by other weights are
+    first set aside (``set_aside``) so that they run again with these.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     weights = weights_ids(config)
+    if replace:
+        for name, old in stale_policies(out, weights).items():
+            set_aside(out, name, f"{name}_{old}")
     previous = check_resumable(out, config, weights)
     # Keep the hashes of policies run before but not named this time.
     weights = {**previous.get("weights", {}), **weights}
@@ -198,7 +246,7 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     for job in config.scene_jobs():
         todo = tuple(p for p in config.policies if (p, *job) not in done)
         if todo:
-            jobs.append((job, config, todo, out / "trials"))
+            jobs.append((job, config, todo, out))
     total = len(config.scene_jobs())
     finished = total - len(jobs)
     if progress:
