@@ -69,6 +69,31 @@ def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
     return samples, elapsed
 
 
+def _busy(n: int) -> float:
+    """Pure-Python arithmetic: no memory traffic, no libraries, one core's work."""
+    t = time.perf_counter()
+    acc = 0
+    for i in range(n):
+        acc = (acc + i * i) % 1_000_003
+    return time.perf_counter() - t
+
+
+def parallel_ceiling(workers: int, n: int = 3_000_000) -> float:
+    """How much faster ``workers`` processes of pure compute finish than one, on this machine.
+
+    The cell's own speed-up can be no better than this: on a VM whose
+    vCPUs share physical cores it is well under ``workers``.
+    """
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        list(pool.map(_busy, [1000] * workers))  # start the processes before timing
+        one = min(pool.submit(_busy, n).result() for _ in range(2))
+        t0 = time.perf_counter()
+        list(pool.map(_busy, [n] * workers))
+        wall = time.perf_counter() - t0
+    return workers * one / wall
+
+
 def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo: Callable[[str], None] = print) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     t = labelled_samples(garment, vertices, samples, seed=0)
@@ -95,4 +120,7 @@ def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo:
         echo(f"  {workers} workers: {rate:.2f} samples/s (one worker {one_rate:.2f}); speed-up {rate / one_rate:.2f}x "
              f"({total} samples in {wall:.1f} s wall, crumpling included)")
         result["speedup"] = rate / one_rate
+        ceiling = parallel_ceiling(workers)
+        echo(f"  this machine's ceiling: {workers} processes of pure arithmetic run {ceiling:.2f}x one")
+        result["ceiling"] = ceiling
     return result
