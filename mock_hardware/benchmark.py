@@ -69,29 +69,28 @@ def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
     return samples, elapsed
 
 
-def _busy(n: int) -> float:
-    """Pure-Python arithmetic: no memory traffic, no libraries, one core's work."""
+def _step_flat_cell(steps: int) -> float:
+    """Seconds for ``steps`` MuJoCo steps of a flat tshirt: physics alone, no render, no Python work."""
+    cell = SimCell(catalogue_outline("tshirt"))
+    cell.step(10)
     t = time.perf_counter()
-    acc = 0
-    for i in range(n):
-        acc = (acc + i * i) % 1_000_003
+    cell.step(steps)
     return time.perf_counter() - t
 
 
-def parallel_ceiling(workers: int, n: int = 3_000_000) -> float:
-    """How much faster ``workers`` processes of pure compute finish than one, on this machine.
+def parallel_ceiling(workers: int, steps: int = 1000, repeats: int = 3) -> float:
+    """How much faster ``workers`` processes of bare MuJoCo stepping finish than one, on this machine.
 
     The cell's own speed-up can be no better than this: on a VM whose
-    vCPUs share physical cores it is well under ``workers``.
+    vCPUs are hyperthreads of shared cores it is well under ``workers``.
     """
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        list(pool.map(_busy, [1000] * workers))  # start the processes before timing
-        one = min(pool.submit(_busy, n).result() for _ in range(2))
-        t0 = time.perf_counter()
-        list(pool.map(_busy, [n] * workers))
-        wall = time.perf_counter() - t0
-    return workers * one / wall
+        list(pool.map(_step_flat_cell, [10] * workers))  # start the processes before timing
+        # Best of several for both, as this VM's speed wanders from minute to minute.
+        one = min(pool.submit(_step_flat_cell, steps).result() for _ in range(repeats))
+        together = min(max(pool.map(_step_flat_cell, [steps] * workers)) for _ in range(repeats))
+    return workers * one / together
 
 
 def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo: Callable[[str], None] = print) -> dict:
@@ -121,6 +120,6 @@ def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo:
              f"({total} samples in {wall:.1f} s wall, crumpling included)")
         result["speedup"] = rate / one_rate
         ceiling = parallel_ceiling(workers)
-        echo(f"  this machine's ceiling: {workers} processes of pure arithmetic run {ceiling:.2f}x one")
+        echo(f"  this machine's ceiling: {workers} processes of bare MuJoCo stepping run {ceiling:.2f}x one")
         result["ceiling"] = ceiling
     return result
