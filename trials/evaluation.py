@@ -461,8 +461,8 @@ def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
         ax.set_title(f"{c}, {d}")
         ax.set_xlabel("actions")
         ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)  # in every panel: the scene counts differ from cell to cell
     axes[0][0].set_ylabel("mean coverage")
-    axes[0][-1].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
