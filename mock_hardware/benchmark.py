@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import multiprocessing as mp
 import os
 import statistics
@@ -69,9 +70,16 @@ def _worker(args: tuple[str, int, int, int]) -> tuple[int, float]:
     return samples, elapsed
 
 
+@functools.cache
+def _flat_cell() -> SimCell:
+    """One flat tshirt per worker process, built once for all its timed runs."""
+    return SimCell(catalogue_outline("tshirt"))
+
+
 def _step_flat_cell(steps: int) -> float:
     """Seconds for ``steps`` MuJoCo steps of a flat tshirt: physics alone, no render, no Python work."""
-    cell = SimCell(catalogue_outline("tshirt"))
+    cell = _flat_cell()
+    cell.reset()
     cell.step(10)
     t = time.perf_counter()
     cell.step(steps)

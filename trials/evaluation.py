@@ -121,14 +121,19 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
         if previous != getattr(config, key):
             raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; "
                               "rerun with those settings or choose another --out")
-    done = {r["policy"] for r in rows if "coverages" in r}
-    for name, digest in weights.items():
-        old = before.get("weights", {}).get(name)
-        if name in done and old is not None and old != digest:
-            raise ConfigError(f"{out} holds {name} results of other weights (sha256 {old}, now {digest}); "
-                              "choose another --out for this checkpoint, or pass --replace to set those "
-                              "results aside and run them again with these weights")
+    stale = _stale(before.get("weights", {}), rows, weights)
+    if stale:
+        name, old = next(iter(stale.items()))
+        raise ConfigError(f"{out} holds {name} results of other weights (sha256 {old}, now {weights[name]}); "
+                          "choose another --out for this checkpoint, or pass --replace to set those "
+                          "results aside and run them again with these weights")
     return before
+
+
+def _stale(before: dict[str, str], rows: list[dict], weights: dict[str, str]) -> dict[str, str]:
+    """Policies with finished trials made by other weights than ``weights``: name -> old hash."""
+    done = {r["policy"] for r in rows if "coverages" in r}
+    return {n: before[n] for n, digest in weights.items() if n in done and before.get(n) not in (None, digest)}
 
 
 def trial_folder(out: Path, row: dict) -> Path:
@@ -139,8 +144,7 @@ def stale_policies(out: Path, weights: dict[str, str]) -> dict[str, str]:
     """Policies with results in ``out`` made by other weights than ``weights``: name -> old hash."""
     path = Path(out) / "config.json"
     before = json.loads(path.read_text()).get("weights", {}) if path.exists() else {}
-    done = {r["policy"] for r in read_results(out)}
-    return {n: before[n] for n, digest in weights.items() if n in done and before.get(n) not in (None, digest)}
+    return _stale(before, read_results(out), weights)
 
 
 def set_aside(out: Path, policy: str, tag: str) -> int:
