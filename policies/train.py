@@ -64,6 +64,9 @@ class TrainConfig:
     seed: int = 0
     loss: LossWeights = field(default_factory=LossWeights)
     prune: PruneConfig = field(default_factory=PruneConfig)
+    # NetworkConfig keys other than width and height (those come from the
+    # data), e.g. {"decoder_channels": [128, 64, 32, 16, 16]}; empty: the defaults.
+    network: dict = field(default_factory=dict)
 
 
 def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
@@ -285,10 +288,12 @@ def train(
             raise ConfigError(f"unknown model {config.model!r}; use action_field or spatial_action_map")
         kind = ActionFieldNet if config.model == "action_field" else SpatialActionMapNet
         if init_from is not None:
+            if config.network:
+                raise ConfigError(f"--init-from {init_from} brings its own network; drop the config's [network] section")
             net, _ = load_checkpoint(init_from, kind=config.model)
             progress(f"starting from the weights of {init_from}")
         else:
-            net = kind(network or NetworkConfig(width=w, height=h))
+            net = kind(network or NetworkConfig.from_dict({**config.network, "width": w, "height": h}))
         if backbone_weights is not None:
             keys = load_backbone_weights(net, backbone_weights)
             progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")

@@ -313,6 +313,31 @@ def test_fine_tuning_starts_from_the_given_weights_with_a_fresh_schedule(synthet
         train(synthetic_store, tmp_path / "bad2", still, init_from=source, backbone_weights=small, progress=lambda _: None)
 
 
+def test_the_config_network_section_shapes_the_trained_network(synthetic_store, tmp_path):
+    from policies.train_config import load_train_config
+
+    toml = tmp_path / "light.toml"
+    toml.write_text("[train]\nepochs = 1\nbatch_size = 8\nthreads = 1\n\n[network]\n"
+                    "decoder_channels = [32, 16, 16, 8, 8]\nscore_channels = [8, 8, 8]\n")
+    config = load_train_config(toml)
+    last = train(synthetic_store, tmp_path / "run", config, progress=lambda _: None)
+    net, payload = load_checkpoint(last)
+    assert net.config.decoder_channels == (32, 16, 16, 8, 8) and net.config.score_channels == (8, 8, 8)
+    assert (net.config.width, net.config.height) == (128, 96)  # from the data
+    assert payload["extra"]["train_config"]["network"]["decoder_channels"] == [32, 16, 16, 8, 8]
+    policy = ActionFieldPolicy.from_checkpoint(last)
+    assert policy.net.decoder.out_channels == 8
+    # A mistyped key or a resolution is refused when the config is read, with what to do.
+    toml.write_text("[network]\ndecoder_channel = [32, 16, 16, 8, 8]\n")
+    with pytest.raises(ConfigError, match="unknown keys decoder_channel; known: .*decoder_channels"):
+        load_train_config(toml)
+    toml.write_text("[network]\nwidth = 64\n")
+    with pytest.raises(ConfigError, match="come from the data"):
+        load_train_config(toml)
+    with pytest.raises(ConfigError, match="brings its own network"):
+        train(synthetic_store, tmp_path / "tuned", config, init_from=last, progress=lambda _: None)
+
+
 def test_generation_labels_real_pulls_and_resumes(tmp_path):
     config = GenerationConfig(categories=("towel",), hard_fraction=0.0, pulls_per_scene=2, vertices=200)
     store = generate(tmp_path / "gen", [3], config, workers=1)
