@@ -132,6 +132,11 @@ class SimCell:
         start = self.model.flex_vertadr[self._flex_id]
         return self.data.flexvert_xpos[start : start + len(self._vert_bodies)]
 
+    @property
+    def triangles(self) -> np.ndarray:
+        """(T, 3) vertex indices of the garment's triangles."""
+        return self._triangles
+
     def max_vertex_speed(self) -> float:
         dofs = self.model.body_dofadr[self._vert_bodies]
         v = self.data.qvel[dofs[:, None] + np.arange(3)]
