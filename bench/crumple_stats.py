@@ -17,6 +17,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from mock_hardware.cell import SimCell  # noqa: E402
 from mock_hardware.crumple import crumple  # noqa: E402
 from mock_hardware.garments import catalogue_outline  # noqa: E402
+from mock_hardware.intersections import hop_distances, layer_crossings  # noqa: E402
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
@@ -27,18 +28,21 @@ if __name__ == "__main__":
     args = parser.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cell = SimCell(catalogue_outline(args.garment))
-    summary = {}
+    hops = hop_distances(cell.triangles, len(cell.vertices))
+    summary, crossed = {}, {}
     with args.out.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["garment", "difficulty", "seed", "coverage", "seconds"])
+        writer.writerow(["garment", "difficulty", "seed", "coverage", "layer_crossings", "seconds"])
         for difficulty in args.difficulties.split(","):
-            values = []
+            values, crossed[difficulty] = [], 0
             for seed in range(args.seeds):
                 t = time.perf_counter()
                 crumple(cell, difficulty, seed)
                 cov = cell.coverage()
                 values.append(cov)
-                writer.writerow([args.garment, difficulty, seed, f"{cov:.4f}", f"{time.perf_counter() - t:.2f}"])
+                layers = layer_crossings(cell.vertices, cell.triangles, hops)
+                crossed[difficulty] += int(layers > 0)
+                writer.writerow([args.garment, difficulty, seed, f"{cov:.4f}", layers, f"{time.perf_counter() - t:.2f}"])
                 fh.flush()
             summary[difficulty] = values
     for difficulty, values in summary.items():
@@ -47,4 +51,4 @@ if __name__ == "__main__":
         inside = sum(lo <= v <= hi for v in values) / len(values)
         print(f"{args.garment} {difficulty}: n={len(values)} mean {statistics.mean(values):.3f} "
               f"p10 {q[0]:.3f} median {statistics.median(values):.3f} p90 {q[-1]:.3f}; "
-              f"{inside:.0%} inside [{lo}, {hi}]")
+              f"{inside:.0%} inside [{lo}, {hi}]; {crossed[difficulty]} with a layer through another")

@@ -4,6 +4,7 @@ import pytest
 from mock_hardware.benchmark import random_pull_on_garment
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.garments import catalogue_outline
+from mock_hardware.intersections import hop_distances, layer_crossings
 from mock_hardware.pull import SimPullConfig, sim_pull
 
 
@@ -90,26 +91,35 @@ def test_pull_beside_the_garment_presses_the_table():
 
 # 200 random pulls in four chunks of 50, so that `pytest -n 2` runs them side by side.
 _CHUNKS, _PULLS_PER_CHUNK = 4, 50
+# Pulls of a chunk that may push a layer through another: today's cell does
+# it in 7, 3, 1 and 10 of the four chunks' 50 (Dec 14): a known fault (README,
+# Known limitations), held near that rate until the physics is mended.
+_MAX_CROSSING_PULLS = 15
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("chunk", range(_CHUNKS))
 def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots, chunk):
-    """No NaN, no runaway; blow-ups and presses through the table stay rare.
+    """No NaN, no runaway; blow-ups, presses through the table and layers
+    pushed through each other are counted and must stay rare.
 
     A blow-up (cloth faster than 6 m/s) raises SimulationError, and the
     state is restored as the mock arm does. A press into a tall pile can
     push a vertex about 1 cm into the table (README, Known limitations:
-    seen once in 200 pulls); it is counted, not hidden, and must stay rare.
+    seen once in 200 pulls). A pull can also push one layer through another
+    (an edge of the mesh piercing a triangle three or more edges away,
+    mock_hardware/intersections.py): README, Known limitations, gives the rate.
     """
     cell, snaps = hard_tshirt_snapshots
+    hops = hop_distances(cell.triangles, len(cell.vertices))
     rng = np.random.default_rng([11, chunk])
-    blown_up = sunk = 0
+    blown_up = sunk = crossed = 0
     for i in range(_PULLS_PER_CHUNK):
         if i % 20 == 0:  # a fresh crumpled state every 20 pulls, the chunks starting on different ones
             cell.restore(snaps[(chunk + i // 20) % len(snaps)])
         start, theta, dist = random_pull_on_garment(cell, rng)
         before = cell.snapshot()
+        layers_before = layer_crossings(cell.vertices, cell.triangles, hops)
         try:
             sim_pull(cell, start, theta, dist)
         except SimulationError:
@@ -119,11 +129,14 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
         assert np.all(np.isfinite(verts))
         assert verts[:, 2].min() > -0.03  # never through: a sunk vertex is still held by the table
         sunk += int(verts[:, 2].min() < -0.005)
+        crossed += int(layer_crossings(verts, cell.triangles, hops) > layers_before)
         assert verts[:, 2].max() < 0.3
         assert 0.1 < cell.coverage() < 1.05
-    print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, of {_PULLS_PER_CHUNK}")
+    print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, "
+          f"pulls that pushed a layer through another: {crossed}, of {_PULLS_PER_CHUNK}")
     assert blown_up <= 2  # 6 in 200 before the split: rare, not never
     assert sunk <= 1
+    assert crossed <= _MAX_CROSSING_PULLS
 
 
 def test_the_mock_arm_cuts_a_slide_at_the_workspace_edge_as_the_ur_driver_does():
