@@ -117,9 +117,9 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
     for i in range(_PULLS_PER_CHUNK):
         if i % 20 == 0:  # a fresh crumpled state every 20 pulls, the chunks starting on different ones
             cell.restore(snaps[(chunk + i // 20) % len(snaps)])
+            layers = layer_crossings(cell.vertices, cell.triangles, hops)
         start, theta, dist = random_pull_on_garment(cell, rng)
         before = cell.snapshot()
-        layers_before = layer_crossings(cell.vertices, cell.triangles, hops)
         try:
             sim_pull(cell, start, theta, dist)
         except SimulationError:
@@ -129,7 +129,8 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
         assert np.all(np.isfinite(verts))
         assert verts[:, 2].min() > -0.03  # never through: a sunk vertex is still held by the table
         sunk += int(verts[:, 2].min() < -0.005)
-        crossed += int(layer_crossings(verts, cell.triangles, hops) > layers_before)
+        layers_before, layers = layers, layer_crossings(verts, cell.triangles, hops)
+        crossed += int(layers > layers_before)
         assert verts[:, 2].max() < 0.3
         assert 0.1 < cell.coverage() < 1.05
     print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, "
