@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from drivers.errors import PolicyError
+from drivers.errors import ConfigError, PolicyError
 from policies.geometry import D_OFFSET, D_SCALE, PAPER_D_B_PX, REFERENCE_WIDTH_PX
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -38,6 +38,12 @@ class NetworkConfig:
     d_b_px: float | None = None  # None: the paper's 10 px scaled to the width
     d_scale: float = D_SCALE
     d_offset: float = D_OFFSET
+
+    def __post_init__(self) -> None:
+        # A decoder of other length would silently drop skips (zip stops at the shorter).
+        if len(self.decoder_channels) != 5 or len(self.score_channels) != 3:
+            raise ConfigError(f"decoder_channels needs 5 widths (one per stage: 1/16, 1/8, 1/4, 1/2, full) and "
+                              f"score_channels 3; got {list(self.decoder_channels)} and {list(self.score_channels)}")
 
     @property
     def d_base_px(self) -> float:

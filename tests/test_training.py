@@ -331,6 +331,9 @@ def test_the_config_network_section_shapes_the_trained_network(synthetic_store, 
     toml.write_text("[network]\ndecoder_channel = [32, 16, 16, 8, 8]\n")
     with pytest.raises(ConfigError, match="unknown keys decoder_channel; known: .*decoder_channels"):
         load_train_config(toml)
+    toml.write_text("[network]\ndecoder_channels = [32, 16]\n")
+    with pytest.raises(ConfigError, match="decoder_channels needs 5 widths"):
+        load_train_config(toml)
     toml.write_text("[network]\nwidth = 64\n")
     with pytest.raises(ConfigError, match="come from the data"):
         load_train_config(toml)
