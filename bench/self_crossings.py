@@ -26,14 +26,15 @@ from mock_hardware.benchmark import random_pull_on_garment  # noqa: E402
 from mock_hardware.cell import SimCell, SimulationError  # noqa: E402
 from mock_hardware.crumple import crumple  # noqa: E402
 from mock_hardware.garments import catalogue_outline  # noqa: E402
-from mock_hardware.intersections import crossing_edges, hop_distances, layer_crossings  # noqa: E402
+from mock_hardware.intersections import LAYER_MIN_HOPS, crossing_separations, hop_distances  # noqa: E402
 from mock_hardware.physics import DEFAULT_PHYSICS  # noqa: E402
 from mock_hardware.pull import sim_pull  # noqa: E402
 
 
 def counts(cell: SimCell, hops: np.ndarray) -> tuple[int, int]:
-    """(all crossings, layer crossings) of the cell's garment now."""
-    return len(crossing_edges(cell.vertices, cell.triangles)), layer_crossings(cell.vertices, cell.triangles, hops)
+    """(all crossings, layer crossings: three or more edges apart) of the cell's garment now."""
+    apart = crossing_separations(cell.vertices, cell.triangles, hops)
+    return len(apart), int(np.sum(apart >= LAYER_MIN_HOPS))
 
 
 def main() -> None:

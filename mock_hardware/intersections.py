@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 _EPS = 1e-12
+# Crossings this many mesh edges apart or more are layers through each other; nearer, a crease.
+LAYER_MIN_HOPS = 3
 
 
 def mesh_edges(triangles: np.ndarray) -> np.ndarray:
@@ -70,17 +72,18 @@ def hop_distances(triangles: np.ndarray, n_vertices: int, max_hops: int = 8) -> 
     return hops
 
 
-def layer_crossings(vertices: np.ndarray, triangles: np.ndarray, hops: np.ndarray, min_hops: int = 3) -> int:
+def crossing_separations(vertices: np.ndarray, triangles: np.ndarray, hops: np.ndarray) -> np.ndarray:
+    """For each edge piercing a triangle, how many mesh edges apart the two are on the cloth."""
+    found = crossing_edges(vertices, triangles)
+    e, t = mesh_edges(triangles)[found[:, 0]], triangles[found[:, 1]]
+    return hops[e[:, :, None], t[:, None, :]].min(axis=(1, 2))
+
+
+def layer_crossings(vertices: np.ndarray, triangles: np.ndarray, hops: np.ndarray, min_hops: int = LAYER_MIN_HOPS) -> int:
     """Edges piercing a triangle at least ``min_hops`` edges away on the cloth.
 
     Nearer crossings are a crease folded past itself within two rings of
     the coarse mesh (flex self-collision skips elements that share a
     vertex); farther ones are one part of the garment gone through another.
     """
-    found = crossing_edges(vertices, triangles)
-    if len(found) == 0:
-        return 0
-    edges = mesh_edges(triangles)
-    e, t = edges[found[:, 0]], triangles[found[:, 1]]
-    apart = hops[e[:, :, None], t[:, None, :]].min(axis=(1, 2))
-    return int(np.sum(apart >= min_hops))
+    return int(np.sum(crossing_separations(vertices, triangles, hops) >= min_hops))
