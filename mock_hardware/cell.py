@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
 
 from drivers.errors import RobotAppError
 from mock_hardware.garments import GarmentOutline
-from mock_hardware.mesh import DEFAULT_TARGET_VERTICES, GarmentMesh, mesh_outline
+from mock_hardware.mesh import DEFAULT_TARGET_VERTICES, GarmentMesh, mesh_outline, min_element_separation
 from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics
 from mock_hardware.scene import TIP_CLEAR_XYZ, Appearance, SimCameraConfig, build_cell_xml
 
@@ -46,11 +46,13 @@ class SimCell:
         mesh: GarmentMesh | None = None,
     ) -> None:
         self.outline = outline
-        self.physics = physics
         self.camera = camera
         self.appearance = appearance
         self.mesh = mesh if mesh is not None else mesh_outline(outline, target_vertices)
-        self.model = mujoco.MjModel.from_xml_string(build_cell_xml(self.mesh, physics, camera, appearance))
+        # A fine mesh or a narrow notch puts flat elements close: thin the sheet to fit (physics.py).
+        radius = physics.flex_radius_for(min_element_separation(self.mesh))
+        self.physics = physics if radius == physics.flex_radius_m else replace(physics, flex_radius_m=radius)
+        self.model = mujoco.MjModel.from_xml_string(build_cell_xml(self.mesh, self.physics, camera, appearance))
         self.data = mujoco.MjData(self.model)
         self._flex_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_FLEX, "garment")
         self._tip_geom = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "tip")
@@ -66,6 +68,7 @@ class SimCell:
         start = self.model.flex_vertadr[self._flex_id]
         count = self.model.flex_vertnum[self._flex_id]
         self._vert_bodies = self.model.flex_vertbodyid[start : start + count].copy()
+        self._apply_air_drag()
         self._triangles = self.mesh.triangles
         self.flat_area_m2 = self.mesh.area_m2
         self.reset()
@@ -95,6 +98,15 @@ class SimCell:
         d.eq_active[:] = snap.eq_active
         d.time = snap.time
         mujoco.mj_forward(self.model, d)
+
+    def _apply_air_drag(self) -> None:
+        """Linear air drag on every cloth vertex, as damping of its three slide joints."""
+        m = self.model
+        vertex_mass = m.body_mass[self._vert_bodies]
+        drag_n_s_m = self.physics.air_drag_kg_s_m2 * vertex_mass / self.physics.areal_density_kg_m2
+        for body, drag in zip(self._vert_bodies, drag_n_s_m):
+            dofs = slice(m.body_dofadr[body], m.body_dofadr[body] + m.body_dofnum[body])
+            m.dof_damping[dofs] = drag
 
     # --- stepping ------------------------------------------------------------
     @property

@@ -22,6 +22,11 @@ from drivers.errors import GarmentError
 CATEGORIES = ("tshirt", "long_sleeve", "pants", "skirt", "dress", "jumpsuit", "towel")
 
 MIN_AREA_M2 = 0.01
+# The legs of trousers meet in a rounded crotch, not a point: the inseams
+# end this far apart. A pointed notch would put the cloth of the two legs
+# within the flex's collision thickness of each other while lying flat, and
+# the sheet would push itself apart at rest.
+CROTCH_GAP_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,7 @@ def _pants(p: dict[str, float]) -> np.ndarray:
             (waist / 2 + 0.02, top - crotch),
             (outer_bottom, -top),
             (outer_bottom - hem, -top),
+            (CROTCH_GAP_M / 2, top - crotch),
             (0.0, top - crotch),
         ]
     )
@@ -134,6 +140,7 @@ def _jumpsuit(p: dict[str, float]) -> np.ndarray:
             (w / 2, top - drop - sw - 0.02),
             (w / 2 + 0.02, -top),
             (w / 2 + 0.02 - hem, -top),
+            (CROTCH_GAP_M / 2, -top + crotch),
             (0.0, -top + crotch),
         ]
     )

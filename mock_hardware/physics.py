@@ -32,7 +32,15 @@ class CellPhysics:
     poisson: float = 0.2
     thickness_m: float = 1.0e-3
     # Collision half-thickness of the sheet: keeps layers apart and gives
-    # stacked layers a visible height in the depth image.
+    # stacked layers a visible height in the depth image. Elements of the
+    # flat mesh that share no vertex must stay more than two radii apart or
+    # the sheet pushes itself apart at rest (mesh.py keeps them >= 12 mm at
+    # the default size; a finer mesh gets a smaller radius, see
+    # ``flex_radius_for``). A thicker sheet would stop more layers passing
+    # through each other (at 5 mm none did in 12 crumples), but the tip,
+    # which meets the table, then squeezes it out from under itself: 4 and
+    # 5 mm blew the contact solver up in 1-2 of 6 inward pulls on a flat
+    # towel or tshirt; 3 mm in none of 12 (Dec 15).
     flex_radius_m: float = 0.003
     elastic_damping: float = 1.0e-2
     # Which elastic terms the flex computes ("both", "bend", "stretch").
@@ -41,6 +49,11 @@ class CellPhysics:
     elastic2d: str = "stretch"
     # Edges as equality constraints (inextensible, solved implicitly).
     edge_equality: bool = False
+    # Air drag (linear, per unit of cloth area). A flat sheet of 150 g/m^2
+    # cotton falls at about 1.4 m/s in air, terminal speed m g / c. Without
+    # drag a dropped garment hit the table at 2-4 m/s and its top layers
+    # moved 12-24 mm a step, through the layer below (6 of 8 hard tshirts).
+    air_drag_kg_s_m2: float = 1.05
     # Cloth-cloth friction of cotton on cotton.
     cloth_friction: float = 0.4
 
@@ -84,5 +97,21 @@ class CellPhysics:
     def garment_mass_kg(self, area_m2: float) -> float:
         return self.areal_density_kg_m2 * area_m2
 
+    def flex_radius_for(self, min_element_separation_m: float) -> float:
+        """The flex radius for a mesh whose non-adjacent elements lie this far apart when flat.
+
+        Two radii plus a fifth to spare must fit between them, or the flat
+        sheet is in self-contact at rest and jitters.
+        """
+        return min(self.flex_radius_m, min_element_separation_m / (2 * FLAT_CONTACT_SPARE))
+
+
+# Which cell made a result: 1 until Dec 14 (Triangle's quality meshes, no
+# air drag, pointed crotches); 2 from Dec 15 (even meshes, air drag, a
+# crotch gap in trousers). Stores and evaluation folders record it.
+CELL_VERSION = 2
+
+# Flat, non-adjacent elements must lie this many collision thicknesses apart.
+FLAT_CONTACT_SPARE = 1.2
 
 DEFAULT_PHYSICS = CellPhysics()

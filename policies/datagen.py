@@ -149,10 +149,11 @@ def _init_worker() -> None:
 def store_attrs(config: GenerationConfig) -> dict:
     import mujoco
 
-    from mock_hardware.physics import DEFAULT_PHYSICS
+    from mock_hardware.physics import CELL_VERSION, DEFAULT_PHYSICS
 
     return {
         "generation": {**asdict(config), "categories": list(config.categories)},
+        "cell": {"version": CELL_VERSION},
         "physics": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PHYSICS).items()},
         "camera": asdict(SimCameraConfig()),
         "versions": {"mujoco": mujoco.__version__, "robot_app": "0.1.0"},
@@ -162,9 +163,9 @@ def store_attrs(config: GenerationConfig) -> dict:
 
 
 # What a store's samples depend on; one store holds samples of one of each.
-_GENERATION_SECTIONS = ("generation", "physics", "camera")
+_GENERATION_SECTIONS = ("generation", "cell", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
-_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0}}
+_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0}, "cell": {"version": 1}}
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
@@ -174,10 +175,10 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
     """
     changed = []
     for section in _GENERATION_SECTIONS:
-        if section not in stored:
+        if section not in stored and section not in _BEFORE_THE_KEY:
             continue
         for key, value in attrs[section].items():
-            before = stored[section].get(key, _BEFORE_THE_KEY.get(section, {}).get(key))
+            before = stored.get(section, {}).get(key, _BEFORE_THE_KEY.get(section, {}).get(key))
             if before != value:
                 changed.append(f"{section}.{key}={before!r}, not {value!r}")
     if changed:

@@ -38,9 +38,9 @@ def test_render_shapes_units_and_mask_agree():
     h, w = cell.camera.height, cell.camera.width
     assert frame.rgb.shape == (h, w, 3) and frame.rgb.dtype == np.uint8
     assert frame.depth_m.dtype == np.float32
-    # The bare table is the camera height away; the garment a few mm closer.
+    # The bare table is the camera height away; the flat garment one collision thickness closer.
     assert np.median(frame.depth_m[~mask]) == pytest.approx(cell.camera.height_m, abs=1e-3)
-    assert 0 < cell.camera.height_m - np.median(frame.depth_m[mask]) < 0.01
+    assert 0 < cell.camera.height_m - np.median(frame.depth_m[mask]) < 2 * cell.physics.flex_radius_m + 0.002
     # The garment's colour differs from the table's where the mask says so.
     assert np.abs(frame.rgb[mask].mean(0) - frame.rgb[~mask].mean(0)).max() > 20
 

@@ -6,7 +6,8 @@ from shapely.geometry import Polygon
 
 from drivers.errors import GarmentError
 from mock_hardware.garments import CATEGORIES, catalogue_outline, load_outline_file, validate_outline
-from mock_hardware.mesh import mesh_outline
+from mock_hardware.mesh import GarmentMesh, mesh_outline, min_element_separation
+from mock_hardware.physics import DEFAULT_PHYSICS, FLAT_CONTACT_SPARE
 from mock_hardware.scene import SimCameraConfig
 
 
@@ -36,7 +37,7 @@ def test_mesh_has_default_vertex_count_and_preserves_area(category):
     mesh = mesh_outline(outline)
     assert 300 <= len(mesh.vertices_m) <= 600
     assert mesh.area_m2 == pytest.approx(outline.area_m2, rel=1e-9)
-    # Triangle's quality switch: no angle under 30 degrees (allow a little slack).
+    # An even mesh: no sliver triangles.
     v = mesh.vertices_m[mesh.triangles]
     angles = []
     for i in range(3):
@@ -45,6 +46,31 @@ def test_mesh_has_default_vertex_count_and_preserves_area(category):
         cos = (u * w).sum(1) / np.linalg.norm(u, axis=1) / np.linalg.norm(w, axis=1)
         angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     assert np.min(angles) > 20.0
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_flat_mesh_keeps_elements_that_share_no_vertex_two_flex_radii_apart(category):
+    # Closer, the flex's self-collision pushes the flat sheet apart at rest.
+    for seed in (None, 0, 1, 2):
+        gap = min_element_separation(mesh_outline(catalogue_outline(category, seed)))
+        assert gap > 2 * FLAT_CONTACT_SPARE * DEFAULT_PHYSICS.flex_radius_m, (seed, gap)
+
+
+def test_the_even_mesh_has_edges_of_one_length_and_keeps_elements_further_apart_than_area_bounds_did():
+    outline = catalogue_outline("pants")
+    mesh = mesh_outline(outline)
+    lengths = np.linalg.norm(np.diff(mesh.vertices_m[mesh.edges], axis=1)[:, 0], axis=1)
+    assert np.percentile(lengths, 95) / np.percentile(lengths, 5) < 2.0
+    # Triangle's quality mesh with an area bound (the mesher before Dec 15) at the same count.
+    import triangle
+
+    n = len(outline.polygon_m)
+    segments = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1)
+    quality = triangle.triangulate(
+        {"vertices": outline.polygon_m, "segments": segments}, f"pq30a{outline.area_m2 / (2 * len(mesh.vertices_m)):.8f}"
+    )
+    old = GarmentMesh(np.asarray(quality["vertices"]), np.asarray(quality["triangles"]))
+    assert min_element_separation(mesh) > 1.4 * min_element_separation(old)
 
 
 def test_mesh_vertex_count_is_configurable():

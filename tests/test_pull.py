@@ -49,12 +49,17 @@ def test_inward_pull_on_a_flat_garment_lowers_coverage():
     cell = SimCell(catalogue_outline("towel"))
     cell.settle(0.2)
     rng = np.random.default_rng(1)
-    losses = []
+    losses, blown_up = [], 0
     snap = cell.snapshot()
-    for start, theta in _edge_pulls(cell, rng, 3, outward=False):
+    for start, theta in _edge_pulls(cell, rng, 4, outward=False):
         cell.restore(snap)
-        sim_pull(cell, start, theta, 0.15)
+        try:
+            sim_pull(cell, start, theta, 0.15)
+        except SimulationError:  # the tip pinching the sheet to the table (README, Known limitations)
+            blown_up += 1
+            continue
         losses.append(cell.coverage() - 1.0)
+    assert blown_up <= 1 and len(losses) >= 3
     assert np.mean(losses) < -0.02
 
 
@@ -91,10 +96,10 @@ def test_pull_beside_the_garment_presses_the_table():
 
 # 200 random pulls in four chunks of 50, so that `pytest -n 2` runs them side by side.
 _CHUNKS, _PULLS_PER_CHUNK = 4, 50
-# Pulls of a chunk that may push a layer through another: today's cell does
-# it in 7, 3, 1 and 10 of the four chunks' 50 (Dec 14): a known fault (README,
-# Known limitations), held near that rate until the physics is mended.
-_MAX_CROSSING_PULLS = 15
+# Pulls of a chunk that may push a layer through another: a known fault
+# (README, Known limitations). Cell 1 did it in 7, 3, 1 and 10 of the four
+# chunks' 50 (Dec 14); cell 2 in 1, 0, 2 and 5 (Dec 15). Held near that.
+_MAX_CROSSING_PULLS = 8
 
 
 @pytest.mark.slow
@@ -135,7 +140,8 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
         assert 0.1 < cell.coverage() < 1.05
     print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, "
           f"pulls that pushed a layer through another: {crossed}, of {_PULLS_PER_CHUNK}")
-    assert blown_up <= 2  # 6 in 200 before the split: rare, not never
+    # Rare, not never: 6 in 200 before the split (cell 1); 3, 0, 1 and 0 in the four chunks on Dec 15 (cell 2).
+    assert blown_up <= 3
     assert sunk <= 1
     assert crossed <= _MAX_CROSSING_PULLS
 

@@ -74,7 +74,8 @@ def test_bad_recordings_give_clear_errors(tmp_path, sim_frames):
 
 def test_a_source_that_stops_delivering_frames_times_out_with_an_error(tmp_path, sim_frames):
     path = write_recording(tmp_path / "one.db3", sim_frames[:1])
-    with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=300)) as camera:
+    # Long enough for the first frame on a loaded machine (300 ms missed it once beside the suite).
+    with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=2000)) as camera:
         camera.capture()
-        with pytest.raises(CameraError, match="no frame .* within 300 ms"):
+        with pytest.raises(CameraError, match="no frame .* within 2000 ms"):
             camera.capture()

@@ -104,6 +104,16 @@ def test_a_store_from_before_the_outward_option_resumes_as_uniform():
         check_same_generation(Path("old"), old, store_attrs(GenerationConfig(outward_fraction=0.7)))
 
 
+def test_a_store_made_on_the_first_cell_is_not_resumed_on_this_one():
+    from policies.datagen import check_same_generation, store_attrs
+
+    old = store_attrs(GenerationConfig())
+    del old["cell"]  # stores from before Dec 15 have no cell section: cell version 1
+    old["physics"] = {k: v for k, v in old["physics"].items() if k != "air_drag_kg_s_m2"}
+    with pytest.raises(ConfigError, match="cell.version=1, not 2"):
+        check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
+
+
 def test_training_data_joins_several_stores(tmp_path):
     rng = np.random.default_rng(0)
     paths = []

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from policies.splits import EVAL_SEED_START, check_split
+from mock_hardware.physics import CELL_VERSION
 
 RESULTS_NAME = "results.jsonl"
 
@@ -39,6 +40,7 @@ class EvalConfig:
     plateau_epsilon: float = 0.01
     repeat_radius_px: float = 32.0  # trials.runner.TrialConfig
     vertices: int = 400
+    cell_version: int = CELL_VERSION  # the simulated cell's physics and meshes
     checkpoint: str | None = None  # action field; None: the shipped one
     sam_checkpoint: str | None = None  # spatial-action-map baseline; None: its default path
     workers: int = 2
@@ -70,9 +72,9 @@ _POLICIES: dict[str, object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
-_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices")
+_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": 1}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
