@@ -29,7 +29,7 @@ from mock_hardware.render import CellRenderer
 from mock_hardware.scene import Appearance, SimCameraConfig
 from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
-from policies.store import DIFFICULTY_CODES, DataStore, SceneRecord
+from policies.store import DIFFICULTY_CODES, UNRECORDED_CELL_VERSION, DataStore, SceneRecord
 from policies.targets import iou, target_mask
 
 
@@ -165,7 +165,8 @@ def store_attrs(config: GenerationConfig) -> dict:
 # What a store's samples depend on; one store holds samples of one of each.
 _GENERATION_SECTIONS = ("generation", "cell", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
-_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0}, "cell": {"version": 1}}
+_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0},
+                   "cell": {"version": UNRECORDED_CELL_VERSION}}
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:

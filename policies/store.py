@@ -29,6 +29,9 @@ import zarr
 
 from drivers.errors import ConfigError
 
+# Stores made before the cell was versioned (Dec 15) came from the first cell.
+UNRECORDED_CELL_VERSION = 1
+
 FORMAT_VERSION = 1
 DIFFICULTY_CODES = ("hard", "easy", "flat")
 
@@ -119,6 +122,11 @@ class DataStore:
     @property
     def attrs(self) -> dict:
         return dict(self.group.attrs)
+
+    @property
+    def cell_version(self) -> int:
+        """Which simulated cell made the samples (mock_hardware.physics.CELL_VERSION)."""
+        return int(self.attrs.get("cell", {}).get("version", UNRECORDED_CELL_VERSION))
 
     @property
     def committed(self) -> dict[str, int]:

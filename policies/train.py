@@ -110,6 +110,10 @@ def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dic
     shapes = {store.image_shape for store in stores}
     if len(shapes) > 1:
         raise ConfigError(f"the stores hold images of different sizes {sorted(shapes)}; train on stores of one resolution")
+    cells = sorted({store.cell_version for store in stores})
+    if len(cells) > 1:
+        raise ConfigError(f"the stores were made on different simulated cells (versions {cells}): their scenes do not "
+                          "share one physics; train on stores of one cell (`cell.version` in each store's zarr.json)")
     parts = [(store.read_scenes(), store.read_samples()) for store in stores]
     seeds = np.concatenate([scenes["seed"] for scenes, _ in parts])
     if len(np.unique(seeds)) < len(seeds):
@@ -330,6 +334,7 @@ def train(
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
                           "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
+                          "cell_version": stores[0].cell_version,
                           "validation_seeds": data.val_seeds}}
         if started_from is not None:
             extra["init_from"] = started_from

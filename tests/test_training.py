@@ -133,6 +133,12 @@ def test_training_data_joins_several_stores(tmp_path):
     store.append_scene(_scene(2, 5, rng))  # seed 2 is in store a too
     with pytest.raises(ConfigError, match="share scene seeds"):
         TrainingData([stores[0], DataStore.open(tmp_path / "c")], TrainConfig())
+    # Stores of two simulated cells: a store without a cell section is cell 1's.
+    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {"cell": {"version": 2}})
+    store.append_scene(_scene(20, 5, rng))
+    assert stores[0].cell_version == 1 and DataStore.open(tmp_path / "d").cell_version == 2
+    with pytest.raises(ConfigError, match=r"different simulated cells \(versions \[1, 2\]\)"):
+        TrainingData([stores[0], DataStore.open(tmp_path / "d")], TrainConfig())
 
 
 def test_pruning_drops_negatives_and_keeps_a_share_of_low_values():
@@ -273,6 +279,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         export_checkpoint(source=last, dest=shipped, eval_dir=None)
         card = (tmp_path / "ship" / "action_field.md").read_text()
         assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
+        assert "made on simulated cell 1" in card  # the synthetic store records no cell: the first one
         assert "`action_field_training/labels.png`" in card
         assert "mirror images" in card and "`action_field_single`" in card  # how it is run
         assert (tmp_path / "ship" / "action_field_training" / "val_maps.png").exists()
