@@ -36,8 +36,9 @@ class CellPhysics:
     # flat mesh that share no vertex must stay more than two radii apart or
     # the sheet pushes itself apart at rest (mesh.py keeps them >= 12 mm at
     # the default size; a finer mesh gets a smaller radius, see
-    # ``flex_radius_for``). A thicker sheet would stop more layers passing
-    # through each other (at 5 mm none did in 12 crumples), but the tip,
+    # ``flex_radius_for``). A thicker sheet stops more layers passing
+    # through each other (without air drag 10 of 12 hard crumples stayed
+    # clean at 5 mm, 4 of 12 at 3 mm; with it 12 of 12 at 3 mm), but the tip,
     # which meets the table, then squeezes it out from under itself: 4 and
     # 5 mm blew the contact solver up in 1-2 of 6 inward pulls on a flat
     # towel or tshirt; 3 mm in none of 12 (Dec 15).

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from policies.splits import EVAL_SEED_START, check_split
 from mock_hardware.physics import CELL_VERSION
+from policies.splits import EVAL_SEED_START, check_split
 
 RESULTS_NAME = "results.jsonl"
 
