@@ -13,6 +13,7 @@ of the paper (policy name ``action_field_single``).
 
 from __future__ import annotations
 
+import copy
 import time
 from pathlib import Path
 
@@ -25,15 +26,19 @@ from drivers.types import Frame, PullAction
 from policies.base import ActionField, PolicyDecision, top_k_in_mask
 from policies.checkpoint import load_checkpoint
 from policies.geometry import PolicyImageSpec
-from policies.network import ActionFieldNet
+from policies.network import ActionFieldNet, fold_batch_norm
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_field.pt"
 
 
 class ActionFieldPolicy:
     def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True) -> None:
-        # channels-last runs the convolutions ~10 % faster on the CPU.
-        self.net = net.eval().to(memory_format=torch.channels_last)
+        # Its own copy with the batch norms folded into the convolutions (the
+        # same maps to 1e-5, one pass over the data fewer a layer), laid out
+        # channels-last, which runs the convolutions ~10 % faster on the CPU.
+        self.net = copy.deepcopy(net).eval()
+        fold_batch_norm(self.net)
+        self.net = self.net.to(memory_format=torch.channels_last)
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
         self.mirror_average = mirror_average
         self.name = "action_field" if mirror_average else "action_field_single"

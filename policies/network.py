@@ -233,3 +233,41 @@ def load_backbone_weights(net: ActionFieldNet, path: Path) -> list[str]:
         raise PolicyError(f"{path} holds no resnet18 encoder weights (expected torchvision's key names, e.g. layer1.0.conv1.weight)")
     net.encoder.load_state_dict(usable, strict=False)
     return sorted(usable)
+
+
+def fold_batch_norm(net: nn.Module) -> int:
+    """Fold every BatchNorm2d that follows a Conv2d into the convolution, in place; returns how many.
+
+    For inference only (the network must be in eval mode): the folded
+    convolution computes the same function with one pass over the data
+    fewer per layer. Pairs are found as torchvision names them: ``convN`` /
+    ``bnN`` attributes of one module, or consecutive entries of a Sequential.
+    """
+    if net.training:
+        raise PolicyError("fold_batch_norm is for a network in eval mode (its batch statistics are frozen)")
+    folded = 0
+    for module in list(net.modules()):
+        pairs: list[tuple[object, object]] = []
+        if isinstance(module, nn.Sequential):
+            pairs = [(i, i + 1) for i in range(len(module) - 1)]
+        else:
+            names = dict(module.named_children())
+            pairs = [(n, "bn" + n[4:]) for n in names if n.startswith("conv") and "bn" + n[4:] in names]
+        for conv_key, bn_key in pairs:
+            conv, bn = _child(module, conv_key), _child(module, bn_key)
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                _set_child(module, conv_key, torch.nn.utils.fusion.fuse_conv_bn_eval(conv, bn))
+                _set_child(module, bn_key, nn.Identity())
+                folded += 1
+    return folded
+
+
+def _child(module: nn.Module, key: object) -> nn.Module:
+    return module[key] if isinstance(key, int) else getattr(module, str(key))
+
+
+def _set_child(module: nn.Module, key: object, child: nn.Module) -> None:
+    if isinstance(key, int):
+        module[key] = child
+    else:
+        setattr(module, str(key), child)

@@ -7,7 +7,7 @@ from drivers.types import Frame
 from policies.action_field import ActionFieldPolicy
 from policies.base import Policy
 from policies.checkpoint import load_checkpoint, save_checkpoint
-from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
+from policies.network import ActionFieldNet, NetworkConfig, fold_batch_norm, load_backbone_weights
 
 
 def torchvision_resnet18_encoder_keys() -> set[str]:
@@ -103,6 +103,26 @@ def test_action_field_policy_picks_the_best_garment_pixel():
     best = decision.action
     assert np.isclose(best.score, maps["score"][int(best.y_px // 2), int(best.x_px // 2)])
     assert decision.field.score.shape == mask.shape
+
+
+def test_the_policy_folds_batch_norms_into_its_own_copy_and_computes_the_same_maps():
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    gen = torch.Generator().manual_seed(0)
+    for bn in (m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)):  # statistics of a trained net
+        bn.running_mean.copy_(torch.randn(bn.num_features, generator=gen) * 0.5)
+        bn.running_var.copy_(torch.rand(bn.num_features, generator=gen) + 0.5)
+        bn.weight.data.copy_(torch.rand(bn.num_features, generator=gen) + 0.5)
+        bn.bias.data.copy_(torch.randn(bn.num_features, generator=gen) * 0.1)
+    policy = ActionFieldPolicy(net, mirror_average=False)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in policy.net.modules())
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) == 25  # the caller's network is untouched
+    rgb = np.random.default_rng(1).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    with torch.inference_mode():
+        plain = net(torch.from_numpy(rgb).permute(2, 0, 1)[None])
+    for key, value in policy.maps(rgb).items():
+        np.testing.assert_allclose(value, plain[key][0].numpy(), atol=1e-4, rtol=1e-4)
+    with pytest.raises(PolicyError, match="eval mode"):
+        fold_batch_norm(ActionFieldNet(NetworkConfig(width=64, height=48)).train())
 
 
 def test_the_shipped_checkpoint_is_a_trained_fp16_model_that_acts_on_a_simulated_frame(hard_tshirt_snapshots):
