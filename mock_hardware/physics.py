@@ -111,6 +111,8 @@ class CellPhysics:
 # air drag, pointed crotches); 2 from Dec 15 (even meshes, air drag, a
 # crotch gap in trousers). Stores and evaluation folders record it.
 CELL_VERSION = 2
+# What a store or evaluation folder that records no cell was made on.
+UNRECORDED_CELL_VERSION = 1
 
 # Flat, non-adjacent elements must lie this many collision thicknesses apart.
 FLAT_CONTACT_SPARE = 1.2

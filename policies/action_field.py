@@ -34,7 +34,7 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_f
 class ActionFieldPolicy:
     def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True) -> None:
         # Its own copy with the batch norms folded into the convolutions (the
-        # same maps to 1e-5, one pass over the data fewer a layer), laid out
+        # same maps to 1e-4, one pass over the data fewer a layer), laid out
         # channels-last, which runs the convolutions ~10 % faster on the CPU.
         self.net = copy.deepcopy(net).eval()
         fold_batch_norm(self.net)

@@ -247,7 +247,7 @@ def fold_batch_norm(net: nn.Module) -> int:
         raise PolicyError("fold_batch_norm is for a network in eval mode (its batch statistics are frozen)")
     folded = 0
     for module in list(net.modules()):
-        pairs: list[tuple[object, object]] = []
+        pairs: list[tuple[object, object]]
         if isinstance(module, nn.Sequential):
             pairs = [(i, i + 1) for i in range(len(module) - 1)]
         else:

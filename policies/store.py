@@ -28,9 +28,7 @@ import numpy as np
 import zarr
 
 from drivers.errors import ConfigError
-
-# Stores made before the cell was versioned (Dec 15) came from the first cell.
-UNRECORDED_CELL_VERSION = 1
+from mock_hardware.physics import UNRECORDED_CELL_VERSION
 
 FORMAT_VERSION = 1
 DIFFICULTY_CODES = ("hard", "easy", "flat")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mock_hardware.physics import CELL_VERSION
+from mock_hardware.physics import CELL_VERSION, UNRECORDED_CELL_VERSION
 from policies.splits import EVAL_SEED_START, check_split
 
 RESULTS_NAME = "results.jsonl"
@@ -74,7 +74,7 @@ _POLICIES: dict[str, object] = {}
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": 1}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
