@@ -29,20 +29,22 @@ if __name__ == "__main__":
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cell = SimCell(catalogue_outline(args.garment))
     hops = hop_distances(cell.triangles, len(cell.vertices))
-    summary, crossed = {}, {}
+    summary, crossed, refined = {}, {}, {}
     with args.out.open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["garment", "difficulty", "seed", "coverage", "layer_crossings", "seconds"])
+        writer.writerow(["garment", "difficulty", "seed", "coverage", "layer_crossings", "refined", "seconds"])
         for difficulty in args.difficulties.split(","):
-            values, crossed[difficulty] = [], 0
+            values, crossed[difficulty], refined[difficulty] = [], 0, 0
             for seed in range(args.seeds):
-                t = time.perf_counter()
+                t, reruns = time.perf_counter(), cell.fine_reruns
                 crumple(cell, difficulty, seed)
+                reruns = cell.fine_reruns - reruns  # made again at a finer step (mock_hardware/refine.py)
+                refined[difficulty] += int(reruns > 0)
                 cov = cell.coverage()
                 values.append(cov)
                 layers = layer_crossings(cell.vertices, cell.triangles, hops)
                 crossed[difficulty] += int(layers > 0)
-                writer.writerow([args.garment, difficulty, seed, f"{cov:.4f}", layers, f"{time.perf_counter() - t:.2f}"])
+                writer.writerow([args.garment, difficulty, seed, f"{cov:.4f}", layers, reruns, f"{time.perf_counter() - t:.2f}"])
                 fh.flush()
             summary[difficulty] = values
     for difficulty, values in summary.items():
@@ -51,4 +53,5 @@ if __name__ == "__main__":
         inside = sum(lo <= v <= hi for v in values) / len(values)
         print(f"{args.garment} {difficulty}: n={len(values)} mean {statistics.mean(values):.3f} "
               f"p10 {q[0]:.3f} median {statistics.median(values):.3f} p90 {q[-1]:.3f}; "
-              f"{inside:.0%} inside [{lo}, {hi}]; {crossed[difficulty]} with a layer through another")
+              f"{inside:.0%} inside [{lo}, {hi}]; {crossed[difficulty]} with a layer through another; "
+              f"{refined[difficulty]} made again at a finer step")

@@ -84,7 +84,7 @@ def main() -> None:
           f"states with none {sum(c == 0 for c in after_crumple)}/{len(after_crumple)}")
     print(f"pulls that added layer crossings: {int(np.sum(added_arr > 0))}/{pulls} "
           f"(removed some: {int(np.sum(added_arr < 0))}; net change per pull {added_arr.mean():+.2f}); "
-          f"blow-ups restored: {blown}")
+          f"blow-ups restored: {blown}; runs again at a finer step (crumples and pulls): {cell.fine_reruns}")
     print(f"coverage after crumpling {np.mean(crumpled_coverage):.3f}; random pulls' coverage change "
           f"{np.mean(gains):+.4f} +- {np.std(gains) / np.sqrt(max(len(gains), 1)):.4f}; {time.perf_counter() - t0:.0f} s")
 

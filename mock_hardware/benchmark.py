@@ -29,7 +29,8 @@ def random_pull_on_garment(cell: SimCell, rng: np.random.Generator) -> tuple[np.
 
 def labelled_samples(garment: str, vertices: int, samples: int, seed: int) -> dict[str, list[float]]:
     """Crumple once, then time restore + pull + settle + render + coverage per sample."""
-    times: dict[str, list[float]] = {"crumple": [], "pull": [], "render": [], "coverage": [], "sample": [], "blow_ups": []}
+    times: dict[str, list[float]] = {"crumple": [], "pull": [], "render": [], "coverage": [], "sample": [], "blow_ups": [],
+                                     "refined": []}
     cell = SimCell(catalogue_outline(garment), target_vertices=vertices)
     rng = np.random.default_rng(seed)
     with CellRenderer(cell) as renderer:
@@ -44,11 +45,15 @@ def labelled_samples(garment: str, vertices: int, samples: int, seed: int) -> di
             cov0 = cell.coverage()
             start, theta, dist = random_pull_on_garment(cell, rng)
             t1 = time.perf_counter()
+            reruns = cell.fine_reruns
             try:
                 sim_pull(cell, start, theta, dist)
             except SimulationError:
                 times["blow_ups"].append(1.0)  # detected and skipped, as data generation does
                 continue
+            finally:
+                if cell.fine_reruns > reruns:
+                    times["refined"].append(1.0)  # run again at a finer step (mock_hardware/refine.py)
             t2 = time.perf_counter()
             renderer.rgb()
             renderer.garment_mask()
@@ -104,11 +109,12 @@ def parallel_ceiling(workers: int, steps: int = 1000, repeats: int = 3) -> float
 def run_benchmark(samples: int, garment: str, vertices: int, workers: int, echo: Callable[[str], None] = print) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     t = labelled_samples(garment, vertices, samples, seed=0)
-    med = {k: statistics.median(v) for k, v in t.items() if v and k != "blow_ups"}
+    med = {k: statistics.median(v) for k, v in t.items() if v and k not in ("blow_ups", "refined")}
     echo(f"simulated cell, {garment}, {vertices}-vertex target, one process, {samples} samples")
     echo(f"  crumple (hard)        {med['crumple']:.2f} s")
     if t["blow_ups"]:
         echo(f"  pulls skipped as solver blow-ups: {len(t['blow_ups'])}")
+    echo(f"  pulls run again at a finer step: {len(t['refined'])} of {samples}")
     for key in ("pull", "render", "coverage", "sample"):
         vals = t[key]
         echo(f"  {key:<21} median {med[key] * 1000:7.1f} ms   min {min(vals) * 1000:7.1f}   max {max(vals) * 1000:7.1f}")

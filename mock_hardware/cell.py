@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -9,6 +11,7 @@ import numpy as np
 
 from drivers.errors import RobotAppError
 from mock_hardware.garments import GarmentOutline
+from mock_hardware.intersections import LAYER_MIN_HOPS, hop_distances, layer_crossings
 from mock_hardware.mesh import DEFAULT_TARGET_VERTICES, GarmentMesh, mesh_outline, min_element_separation
 from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics
 from mock_hardware.scene import TIP_CLEAR_XYZ, Appearance, SimCameraConfig, build_cell_xml
@@ -71,6 +74,10 @@ class SimCell:
         self._apply_air_drag()
         self._triangles = self.mesh.triangles
         self.flat_area_m2 = self.mesh.area_m2
+        self._hops: np.ndarray | None = None  # mesh-edge distances, made on first use
+        self._layer_crossings: int | None = None  # of the state now; None until counted
+        # Motions run again at a finer timestep (mock_hardware/refine.py), for benchmarks.
+        self.fine_reruns = 0
         self.reset()
 
     # --- state ---------------------------------------------------------------
@@ -80,11 +87,13 @@ class SimCell:
         self.position_mode()
         self.data.ctrl[:3] = self.tip_xyz
         mujoco.mj_forward(self.model, self.data)
+        self._layer_crossings = None
 
     def snapshot(self) -> CellSnapshot:
         d = self.data
         return CellSnapshot(
-            d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.mocap_pos.copy(), d.eq_active.copy(), float(d.time)
+            d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.mocap_pos.copy(), d.eq_active.copy(), float(d.time),
+            {"layer_crossings": self._layer_crossings},
         )
 
     def restore(self, snap: CellSnapshot) -> None:
@@ -98,6 +107,7 @@ class SimCell:
         d.eq_active[:] = snap.eq_active
         d.time = snap.time
         mujoco.mj_forward(self.model, d)
+        self._layer_crossings = snap.extra.get("layer_crossings")
 
     def _apply_air_drag(self) -> None:
         """Linear air drag on every cloth vertex, as damping of its three slide joints."""
@@ -114,9 +124,20 @@ class SimCell:
         return float(self.model.opt.timestep)
 
     def step(self, n: int = 1) -> None:
+        self._layer_crossings = None
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
         self._check_finite()
+
+    @contextmanager
+    def timestep(self, dt_s: float) -> Iterator[None]:
+        """Step at ``dt_s`` inside the block (why: mock_hardware/refine.py)."""
+        before = self.model.opt.timestep
+        self.model.opt.timestep = dt_s
+        try:
+            yield
+        finally:
+            self.model.opt.timestep = before
 
     def _check_finite(self) -> None:
         d = self.data
@@ -149,6 +170,18 @@ class SimCell:
         """(T, 3) vertex indices of the garment's triangles."""
         return self._triangles
 
+    def layer_crossings(self) -> int:
+        """Mesh edges piercing a triangle of another part of the garment now (mock_hardware/intersections.py)."""
+        if self._layer_crossings is None:
+            if self._hops is None:
+                self._hops = hop_distances(self._triangles, len(self._vert_bodies), max_hops=LAYER_MIN_HOPS - 1)
+            self._layer_crossings = layer_crossings(self.vertices, self._triangles, self._hops)
+        return self._layer_crossings
+
+    def sunk_into_table(self) -> bool:
+        """Is some vertex deeper in the table than the sheet is thick (one flex radius below it)?"""
+        return bool(self.vertices[:, 2].min() < -self.physics.flex_radius_m)
+
     def max_vertex_speed(self) -> float:
         dofs = self.model.body_dofadr[self._vert_bodies]
         v = self.data.qvel[dofs[:, None] + np.arange(3)]
@@ -173,6 +206,7 @@ class SimCell:
         dofs = self.model.body_dofadr[self._vert_bodies]
         self.data.qvel[dofs[:, None] + np.arange(3)] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._layer_crossings = None
 
     def coverage(self) -> float:
         """Projected area of the garment on the table over its flat area."""

@@ -13,6 +13,7 @@ from enum import Enum
 import numpy as np
 
 from mock_hardware.cell import SimCell
+from mock_hardware.refine import run_refined
 
 DIFFICULTIES = ("hard", "easy", "flat")
 
@@ -30,9 +31,17 @@ class Difficulty(str, Enum):
 
 
 def crumple(cell: SimCell, difficulty: str, seed: int) -> None:
-    """Put the cell's garment into a seeded crumpled state (deterministic)."""
+    """Put the cell's garment into a seeded crumpled state (deterministic).
+
+    One that leaves layers through each other or cloth in the table, or
+    blows up, is made again at finer timesteps (mock_hardware/refine.py).
+    """
     if difficulty not in DIFFICULTIES:
         raise ValueError(f"unknown difficulty {difficulty!r}; choose one of {', '.join(DIFFICULTIES)}")
+    run_refined(cell, lambda: _crumple_once(cell, difficulty, seed), crossings_allowed=0)
+
+
+def _crumple_once(cell: SimCell, difficulty: str, seed: int) -> None:
     rng = np.random.default_rng(seed)
     for _ in range(HARD_ATTEMPTS if difficulty == "hard" else 1):
         cell.reset()

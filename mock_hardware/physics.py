@@ -18,6 +18,15 @@ class CellPhysics:
     # elastic forces are explicit on ~0.1 g vertices); "discrete" stays
     # stable at 4-8 ms. 6 ms balances speed against contact stiffness.
     timestep_s: float = 0.006
+    # A pull or a crumple that ends with layers of the garment through each
+    # other, cloth sunk into the table, or a blown-up solver, is run again
+    # from its start at these steps in turn (mock_hardware/refine.py). At
+    # 6 ms the tip pressing two layers against the table pushed one through
+    # the other in 5 and 8 of 48 random pulls on hard tshirts and
+    # long-sleeves, at 4 ms in 0 and 1, at 3 ms in none, nor did any blow up
+    # (Dec 15); a step costs the same at any size, so 3 ms throughout would
+    # double the cost of a pull.
+    fine_timesteps_s: tuple[float, ...] = (0.003, 0.0015)
     integrator: str = "discrete"
     solver: str = "CG"
     solver_iterations: int = 20
@@ -109,8 +118,10 @@ class CellPhysics:
 
 # Which cell made a result: 1 until Dec 14 (Triangle's quality meshes, no
 # air drag, pointed crotches); 2 from Dec 15 (even meshes, air drag, a
-# crotch gap in trousers). Stores and evaluation folders record it.
-CELL_VERSION = 2
+# crotch gap in trousers); 3 later on Dec 15 (pulls and crumples that end
+# unphysically run again at finer steps, refine.py). Stores and evaluation
+# folders record it.
+CELL_VERSION = 3
 # What a store or evaluation folder that records no cell was made on.
 UNRECORDED_CELL_VERSION = 1
 

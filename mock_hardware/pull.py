@@ -14,6 +14,7 @@ import numpy as np
 
 from drivers.types import PullResult
 from mock_hardware.cell import SimCell, SimulationError
+from mock_hardware.refine import run_refined
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,18 @@ def sim_pull(
     config: SimPullConfig = SimPullConfig(),
     settle: bool = True,
 ) -> PullResult:
-    """Execute one pull on the table plane (world frame, z up)."""
+    """Execute one pull on the table plane (world frame, z up).
+
+    Run again at finer timesteps if it pushed a layer through another,
+    pressed cloth into the table or blew up (mock_hardware/refine.py); a
+    blow-up at the finest step raises SimulationError.
+    """
+    return run_refined(cell, lambda: _pull_once(cell, start_xy_m, theta_rad, distance_m, config, settle))
+
+
+def _pull_once(
+    cell: SimCell, start_xy_m: np.ndarray, theta_rad: float, distance_m: float, config: SimPullConfig, settle: bool
+) -> PullResult:
     dt = cell.dt
     times: list[float] = []
     forces: list[float] = []

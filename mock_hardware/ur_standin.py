@@ -53,6 +53,10 @@ class SimRTDE:
 
     def __init__(self, cell: SimCell, faults: FaultPlan | None = None, T_world_base: np.ndarray = T_WORLD_BASE, model: str = "ur10e") -> None:
         self.cell = cell
+        # Streamed commands cannot be run again at a finer step when a pull
+        # ends unphysically (mock_hardware/refine.py), so the stand-in steps
+        # at the first fine step throughout.
+        cell.model.opt.timestep = min(cell.dt, cell.physics.fine_timesteps_s[0])
         self.faults = faults or FaultPlan()
         self.T_world_base = T_world_base
         self.T_base_world = np.linalg.inv(T_world_base)

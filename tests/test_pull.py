@@ -35,13 +35,13 @@ def test_outward_edge_pulls_raise_coverage_on_average(hard_tshirt_snapshots):
             try:
                 result = sim_pull(cell, start, theta, 0.15)
             except SimulationError:
-                blown_up += 1  # detected and refused; see README "Known limitations"
+                blown_up += 1  # a blow-up at every step (mock_hardware/refine.py)
                 continue
             assert result.contact_made
             gains.append(cell.coverage() - before)
-    assert blown_up <= 2 and len(gains) >= 7
-    # Measured +0.014 over these 9 pulls (elastic damping 1e-2, Dec 2026); a
-    # pull that dragged the pile whole would average about zero.
+    assert blown_up == 0 and len(gains) == 9
+    # Measured +0.031 over these 9 pulls, every one a gain (cell 3, Dec 15);
+    # a pull that dragged the pile whole would average about zero.
     assert np.mean(gains) > 0.005
 
 
@@ -55,11 +55,11 @@ def test_inward_pull_on_a_flat_garment_lowers_coverage():
         cell.restore(snap)
         try:
             sim_pull(cell, start, theta, 0.15)
-        except SimulationError:  # the tip pinching the sheet to the table (README, Known limitations)
+        except SimulationError:  # the tip pinching the sheet to the table at every step
             blown_up += 1
             continue
         losses.append(cell.coverage() - 1.0)
-    assert blown_up <= 1 and len(losses) >= 3
+    assert blown_up == 0 and len(losses) == 4
     assert np.mean(losses) < -0.02
 
 
@@ -96,33 +96,30 @@ def test_pull_beside_the_garment_presses_the_table():
 
 # 200 random pulls in four chunks of 50, so that `pytest -n 2` runs them side by side.
 _CHUNKS, _PULLS_PER_CHUNK = 4, 50
-# Pulls of a chunk that may push a layer through another: a known fault
-# (README, Known limitations). Cell 1 did it in 7, 3, 1 and 10 of the four
-# chunks' 50 (Dec 14); cell 2 in 1, 0, 2 and 5 (Dec 15). Held near that.
-_MAX_CROSSING_PULLS = 8
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("chunk", range(_CHUNKS))
 def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots, chunk):
-    """No NaN, no runaway; blow-ups, presses through the table and layers
-    pushed through each other are counted and must stay rare.
+    """No NaN, no blow-up, no cloth pressed into the table, no layer pushed through another.
 
-    A blow-up (cloth faster than 6 m/s) raises SimulationError, and the
-    state is restored as the mock arm does. A press into a tall pile can
-    push a vertex about 1 cm into the table (README, Known limitations:
-    seen once in 200 pulls). A pull can also push one layer through another
-    (an edge of the mesh piercing a triangle three or more edges away,
-    mock_hardware/intersections.py): README, Known limitations, gives the rate.
+    A pull that ends so at the 6 ms step is run again at 3 ms and then
+    1.5 ms (mock_hardware/refine.py); what is counted here is the outcome
+    that stands. A blow-up at every step raises SimulationError, and the
+    state is restored as the mock arm does. A layer through another is an
+    edge of the mesh piercing a triangle three or more edges away
+    (mock_hardware/intersections.py).
     """
     cell, snaps = hard_tshirt_snapshots
     hops = hop_distances(cell.triangles, len(cell.vertices))
     rng = np.random.default_rng([11, chunk])
     blown_up = sunk = crossed = 0
+    reruns = cell.fine_reruns
     for i in range(_PULLS_PER_CHUNK):
         if i % 20 == 0:  # a fresh crumpled state every 20 pulls, the chunks starting on different ones
             cell.restore(snaps[(chunk + i // 20) % len(snaps)])
             layers = layer_crossings(cell.vertices, cell.triangles, hops)
+            assert layers == 0  # the crumple left no layer through another
         start, theta, dist = random_pull_on_garment(cell, rng)
         before = cell.snapshot()
         try:
@@ -139,11 +136,12 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
         assert verts[:, 2].max() < 0.3
         assert 0.1 < cell.coverage() < 1.05
     print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, "
-          f"pulls that pushed a layer through another: {crossed}, of {_PULLS_PER_CHUNK}")
-    # Rare, not never: 6 in 200 before the split (cell 1); 3, 0, 1 and 0 in the four chunks on Dec 15 (cell 2).
-    assert blown_up <= 3
-    assert sunk <= 1
-    assert crossed <= _MAX_CROSSING_PULLS
+          f"pulls that pushed a layer through another: {crossed}, of {_PULLS_PER_CHUNK}; "
+          f"runs again at a finer step: {cell.fine_reruns - reruns}")
+    # Before the reruns (cell 2, Dec 15) the chunks had 3, 0, 1, 0 blow-ups and 1, 0, 2, 5 crossing pulls.
+    assert blown_up == 0
+    assert sunk == 0
+    assert crossed == 0
 
 
 def test_the_mock_arm_cuts_a_slide_at_the_workspace_edge_as_the_ur_driver_does():

@@ -157,6 +157,26 @@ def test_segmentation_errors_and_border_flag():
             segment(camera.capture(), Background(background.rgb[:10], background.depth_m[:10]))
 
 
+def test_segmentation_fills_specks_it_missed_but_not_table_seen_through_a_gap():
+    from drivers.types import CameraIntrinsics, Frame
+
+    h, w = 480, 640
+    table = np.full((h, w, 3), 200, np.uint8)
+    background = Background(table, np.full((h, w), 1.0, np.float32))
+    garment = np.zeros((h, w), bool)
+    garment[100:400, 150:500] = True
+    garment[200:300, 250:400] = False  # table seen through a gap a fold closed over: 100 x 150 px
+    missed = garment.copy()
+    missed[150:153, 200:203] = False  # a speck whose colour matched the table
+    rgb = table.copy()
+    rgb[missed] = (40, 60, 200)
+    frame = Frame(rgb, np.full((h, w), 1.0, np.float32), CameraIntrinsics(w, h, 600.0, 600.0, w / 2, h / 2), 0.0)
+    mask = segment(frame, background).mask
+    assert mask[151, 201]  # the speck is filled
+    assert not mask[220:280, 270:380].any()  # the gap is not
+    assert abs(int(mask.sum()) - int(garment.sum())) < 0.01 * garment.sum()
+
+
 def test_run_trial_and_replay_summary_from_the_command_line(tmp_path):
     out = tmp_path / "trial"
     cmd = [sys.executable, "-m", "robot_app.cli"]

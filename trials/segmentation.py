@@ -2,8 +2,8 @@
 
 Cues: colour difference from a background model of the empty table
 (captured once and saved with the cell's config) in Lab space, and height
-above the table from depth. Then morphology, the largest component, holes
-filled.
+above the table from depth. Then morphology, the largest component, and
+its small holes filled (large ones are table seen through the garment).
 """
 
 from __future__ import annotations
@@ -58,6 +58,10 @@ class SegmentationConfig:
     open_px: int = 3
     close_px: int = 7
     min_area_fraction: float = 0.002
+    # Holes smaller than this fraction of the garment are pixels the colour
+    # and height tests missed on it and are filled; larger ones are table
+    # showing through (a gap between trouser legs that a fold closed over).
+    max_hole_fraction: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -90,11 +94,17 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
             "check the garment is on the table and the background was captured without it"
         )
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    mask = (labels == largest).astype(np.uint8)
-    # Fill holes: flood the outside from the border, the rest is garment.
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    filled = np.zeros_like(mask)
-    cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
-    mask_b = filled.astype(bool)
+    mask_b = _fill_small_holes(labels == largest, config.max_hole_fraction)
     touches = bool(mask_b[0].any() or mask_b[-1].any() or mask_b[:, 0].any() or mask_b[:, -1].any())
     return Segmentation(mask_b, touches, int(mask_b.sum()))
+
+
+def _fill_small_holes(mask: np.ndarray, max_hole_fraction: float) -> np.ndarray:
+    """The mask with its enclosed holes of under ``max_hole_fraction`` of its area filled."""
+    # Padded with background so that all the table outside the garment is one component.
+    background = np.pad(~mask, 1, constant_values=True).astype(np.uint8)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(background, connectivity=4)
+    outside = labels[0, 0]
+    small = stats[:, cv2.CC_STAT_AREA] < max_hole_fraction * mask.sum()
+    small[[0, outside]] = False  # label 0 is the garment itself
+    return mask | small[labels[1:-1, 1:-1]]
