@@ -11,7 +11,10 @@ force spike after N slide periods, and a lost connection after N calls
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +49,17 @@ def standin_config(**overrides) -> URConfig:
     return URConfig(**base)
 
 
+def _at_standin_step(method: Callable[..., bool]) -> Callable[..., bool]:
+    """Run a motion command with the cell at the stand-in's timestep, and back after."""
+
+    @functools.wraps(method)
+    def at_step(self: SimRTDE, *args: Any, **kwargs: Any) -> bool:
+        with self.cell.timestep(self.timestep_s):
+            return method(self, *args, **kwargs)
+
+    return at_step
+
+
 class SimRTDE:
     """Both RTDEControlInterface and RTDEReceiveInterface, in one object."""
 
@@ -54,9 +68,9 @@ class SimRTDE:
     def __init__(self, cell: SimCell, faults: FaultPlan | None = None, T_world_base: np.ndarray = T_WORLD_BASE, model: str = "ur10e") -> None:
         self.cell = cell
         # Streamed commands cannot be run again at a finer step when a pull
-        # ends unphysically (mock_hardware/refine.py), so the stand-in steps
-        # at the first fine step throughout.
-        cell.model.opt.timestep = min(cell.dt, cell.physics.fine_timesteps_s[0])
+        # ends unphysically (mock_hardware/refine.py), so the stand-in moves
+        # the cell at the first fine step throughout.
+        self.timestep_s = min(cell.dt, cell.physics.fine_timesteps_s[0])
         self.faults = faults or FaultPlan()
         self.T_world_base = T_world_base
         self.T_base_world = np.linalg.inv(T_world_base)
@@ -207,6 +221,7 @@ class SimRTDE:
         self._force_offset = self._filtered.copy()
         return True
 
+    @_at_standin_step
     def moveL(self, pose: list[float], speed: float = 0.25, acceleration: float = 1.2) -> bool:
         self._call("moveL")
         if self.protective_stop or self.emergency_stop:
@@ -225,6 +240,7 @@ class SimRTDE:
         self.teach_mode = False
         return True
 
+    @_at_standin_step
     def moveUntilContact(self, xd: list[float], direction: list[float] | None = None, acceleration: float = 1.2) -> bool:
         self._call("moveUntilContact")
         v = self.T_world_base[:3, :3] @ np.asarray(xd[:3], dtype=float)
@@ -267,6 +283,7 @@ class SimRTDE:
     def waitPeriod(self, t_start: float) -> None:
         self._call("waitPeriod")
 
+    @_at_standin_step
     def speedL(self, xd: list[float], acceleration: float = 0.25, time: float = 0.0) -> bool:
         self._call("speedL")
         if self.protective_stop or self.emergency_stop:

@@ -30,7 +30,16 @@ def test_ur_pull_through_the_standin_moves_the_cloth_with_a_limited_press(hard_t
     cell.restore(snaps[2])
     before = cell.vertices.copy()
     arm, standin = _arm(cell)
-    result = arm.pull(_edge_command(cell))
+    steps: list[float] = []
+    step = cell.step
+    cell.step = lambda n=1: (steps.append(cell.dt), step(n))[1]  # what timestep each step is taken at
+    try:
+        result = arm.pull(_edge_command(cell))
+    finally:
+        del cell.step
+    # Streamed commands cannot be run again at a finer step, so the stand-in moves the cell at 3 ms,
+    # and leaves it at its own 6 ms.
+    assert steps and set(steps) == {0.003} and cell.dt == 0.006
     moved = np.linalg.norm(cell.vertices[:, :2] - before[:, :2], axis=1)
     assert result.completed and result.contact_made
     assert result.distance_slid_m == pytest.approx(0.12, abs=0.02)
