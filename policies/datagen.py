@@ -183,9 +183,15 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
             before = stored.get(section, {}).get(key, _BEFORE_THE_KEY.get(section, {}).get(key))
             if before != value:
                 changed.append(f"{section}.{key}={before!r}, not {value!r}")
-    if changed:
-        raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
-                          "(they are in its zarr.json) or choose another --out")
+    if not changed:
+        return
+    cell = [c for c in changed if c.startswith("cell.version=")]
+    if cell:
+        # Physics or meshes changed with the code: no option brings the old cell back.
+        raise ConfigError(f"{out} was generated on another simulated cell ({cell[0]}); this code cannot add "
+                          "samples like its own: choose another --out (or run the commit that made it)")
+    raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
+                      "(they are in its zarr.json) or choose another --out")
 
 
 def _ray_worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:

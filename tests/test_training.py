@@ -111,7 +111,7 @@ def test_a_store_made_on_the_first_cell_is_not_resumed_on_this_one():
     old = store_attrs(GenerationConfig())
     del old["cell"]  # stores from before Dec 15 have no cell section: cell version 1
     old["physics"] = {k: v for k, v in old["physics"].items() if k != "air_drag_kg_s_m2"}
-    with pytest.raises(ConfigError, match=f"cell.version=1, not {CELL_VERSION}"):
+    with pytest.raises(ConfigError, match=rf"another simulated cell \(cell.version=1, not {CELL_VERSION}\).*choose another --out"):
         check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
 
 

@@ -121,8 +121,9 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
     for key in _OUTCOME_KEYS:
         previous = before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key)))
         if previous != getattr(config, key):
-            raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; "
-                              "rerun with those settings or choose another --out")
+            # No setting brings an old simulated cell back: only another folder helps.
+            advice = "choose another --out" if key == "cell_version" else "rerun with those settings or choose another --out"
+            raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; {advice}")
     stale = _stale(before.get("weights", {}), rows, weights)
     if stale:
         name, old = next(iter(stale.items()))
