@@ -45,7 +45,10 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=1)
     parser.add_argument("--pulls", type=int, default=10)
     parser.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="CellPhysics fields to change for a probe, e.g. flex_radius_m=0.005")
+                        help="CellPhysics fields to change for a probe, e.g. flex_radius_m=0.005; "
+                             "fine_timesteps_s=() turns the reruns at finer steps off")
+    parser.add_argument("--pull-timestep", type=float, default=None, metavar="S",
+                        help="step the pulls (not the crumples) at this timestep")
     args = parser.parse_args()
     changes = {k: ast.literal_eval(v) for k, v in (item.split("=", 1) for item in args.physics)}
     cell = SimCell(catalogue_outline(args.garment), physics=replace(DEFAULT_PHYSICS, **changes))
@@ -55,7 +58,8 @@ def main() -> None:
     t0 = time.perf_counter()
     print(time.strftime("%c"))
     print(f"{args.garment} {args.difficulty}, {len(cell.vertices)} vertices, seeds {args.first_seed}.."
-          f"{args.first_seed + args.seeds - 1}, {args.pulls} random pulls each; physics changes {changes or 'none'}")
+          f"{args.first_seed + args.seeds - 1}, {args.pulls} random pulls each; physics changes {changes or 'none'}; "
+          f"pulls at {1000 * (args.pull_timestep or cell.dt):g} ms")
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         cell.reset()
         crumple(cell, args.difficulty, seed)
@@ -67,7 +71,8 @@ def main() -> None:
             start, theta, dist = random_pull_on_garment(cell, rng)
             before, coverage_before = cell.snapshot(), cell.coverage()
             try:
-                sim_pull(cell, start, theta, dist)
+                with cell.timestep(args.pull_timestep or cell.dt):
+                    sim_pull(cell, start, theta, dist)
             except SimulationError:
                 blown += 1
                 cell.restore(before)

@@ -23,9 +23,9 @@ class CellPhysics:
     # from its start at these steps in turn (mock_hardware/refine.py). At
     # 6 ms the tip pressing two layers against the table pushed one through
     # the other in 5 and 8 of 48 random pulls on hard tshirts and
-    # long-sleeves, at 4 ms in 0 and 1, at 3 ms in none, nor did any blow up
-    # (Dec 15); a step costs the same at any size, so 3 ms throughout would
-    # double the cost of a pull.
+    # long-sleeves, at 4 ms in 0 and 2, at 3 ms in none, nor did any blow up
+    # (Dec 15, bench/self_crossings.py --pull-timestep); a step costs the
+    # same at any size, so 3 ms throughout would double the cost of a pull.
     fine_timesteps_s: tuple[float, ...] = (0.003, 0.0015)
     integrator: str = "discrete"
     solver: str = "CG"
