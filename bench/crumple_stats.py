@@ -17,7 +17,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from mock_hardware.cell import SimCell  # noqa: E402
 from mock_hardware.crumple import crumple  # noqa: E402
 from mock_hardware.garments import catalogue_outline  # noqa: E402
-from mock_hardware.intersections import hop_distances, layer_crossings  # noqa: E402
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
@@ -28,7 +27,6 @@ if __name__ == "__main__":
     args = parser.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cell = SimCell(catalogue_outline(args.garment))
-    hops = hop_distances(cell.triangles, len(cell.vertices))
     summary, crossed, refined = {}, {}, {}
     with args.out.open("w", newline="") as fh:
         writer = csv.writer(fh)
@@ -42,7 +40,7 @@ if __name__ == "__main__":
                 refined[difficulty] += int(reruns > 0)
                 cov = cell.coverage()
                 values.append(cov)
-                layers = layer_crossings(cell.vertices, cell.triangles, hops)
+                layers = cell.layer_crossings()  # counted by the crumple already (mock_hardware/refine.py)
                 crossed[difficulty] += int(layers > 0)
                 writer.writerow([args.garment, difficulty, seed, f"{cov:.4f}", layers, reruns, f"{time.perf_counter() - t:.2f}"])
                 fh.flush()

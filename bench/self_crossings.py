@@ -79,7 +79,7 @@ def main() -> None:
                 continue
             pulls += 1
             gains.append(cell.coverage() - coverage_before)
-            now = counts(cell, hops)[1]
+            now = cell.layer_crossings()  # counted by the pull already (mock_hardware/refine.py)
             added.append(now - trace[-1])
             trace.append(now)
         print(f"  seed {seed}: crossings after crumpling {total} ({layers} layer crossings); "

@@ -34,18 +34,16 @@ def run_refined(cell: SimCell, motion: Callable[[], T], crossings_allowed: int |
         return motion()
     allowed = cell.layer_crossings() if crossings_allowed is None else crossings_allowed
     before = cell.snapshot()
-    steps = [cell.dt, *finer]
-    for attempt, dt in enumerate(steps):
-        if attempt:
-            cell.restore(before)
-            cell.fine_reruns += 1
+    *tries, finest = [cell.dt, *finer]
+    for dt in tries:
         with cell.timestep(dt):
-            if attempt == len(steps) - 1:
-                return motion()  # the finest step's outcome stands
             try:
                 result = motion()
+                if cell.layer_crossings() <= allowed and not cell.sunk_into_table():
+                    return result
             except SimulationError:
-                continue
-            if cell.layer_crossings() <= allowed and not cell.sunk_into_table():
-                return result
-    raise AssertionError("unreachable: the last step returns")
+                pass
+        cell.restore(before)
+        cell.fine_reruns += 1
+    with cell.timestep(finest):
+        return motion()  # the finest step's outcome stands

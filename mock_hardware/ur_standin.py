@@ -70,7 +70,7 @@ class SimRTDE:
         # Streamed commands cannot be run again at a finer step when a pull
         # ends unphysically (mock_hardware/refine.py), so the stand-in moves
         # the cell at the first fine step throughout.
-        self.timestep_s = min(cell.dt, cell.physics.fine_timesteps_s[0])
+        self.timestep_s = min(cell.dt, *cell.physics.fine_timesteps_s[:1])
         self.faults = faults or FaultPlan()
         self.T_world_base = T_world_base
         self.T_base_world = np.linalg.inv(T_world_base)
