@@ -194,12 +194,13 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
                       "(they are in its zarr.json) or choose another --out")
 
 
-def _ray_worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
-    _init_worker()
-    return _worker(args)
+def _ray_task(worker: Callable, init: Callable[[], None], args: tuple):
+    init()
+    return worker(args)
 
 
-def _ray_results(todo: list[int], config: GenerationConfig, address: str, workers: int) -> Iterator[tuple[int, SceneRecord | None]]:
+def ray_results(worker: Callable, init: Callable[[], None], todo: list[int], config, address: str,
+                workers: int) -> Iterator:
     """Scenes on a Ray cluster (``address``, e.g. "auto" or "ray://head:10001"), or on a
     Ray instance started here for ``address == "local"``; results as they finish.
 
@@ -218,8 +219,8 @@ def _ray_results(todo: list[int], config: GenerationConfig, address: str, worker
         except (ConnectionError, ValueError, RuntimeError) as exc:  # unreachable, or ray:// without ray[client]
             raise ConfigError(f"could not use the Ray cluster at {address!r} ({exc}); start one with `ray start --head`, "
                               "check the address, or install ray[client] for ray:// addresses") from None
-    remote = ray.remote(num_cpus=1)(_ray_worker)
-    pending = [remote.remote((seed, config)) for seed in todo]
+    remote = ray.remote(num_cpus=1)(_ray_task)
+    pending = [remote.remote(worker, init, (seed, config)) for seed in todo]
     try:
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
@@ -257,7 +258,7 @@ def generate(
 
     def results() -> Iterator[tuple[int, SceneRecord | None]]:
         if ray_address:
-            yield from _ray_results(todo, config, ray_address, workers)
+            yield from ray_results(_worker, _init_worker, todo, config, ray_address, workers)
         elif workers <= 1:
             for seed in todo:
                 yield _worker((seed, config))

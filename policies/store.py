@@ -8,13 +8,19 @@ Layout (one group):
   scenes/difficulty(S,)         int8    index into DIFFICULTY_CODES
   scenes/coverage  (S,)         float32 coverage before any pull
   scenes/iou       (S,)         float32 IoU with the category's target mask
+  scenes/step      (S,)         int8    actions taken since the crumple (0: a fresh crumple)
+  scenes/rollout   (S,)         int8    index into ROLLOUTS: which policy took those actions
   samples/scene    (N,)         int64   row in scenes/*
   samples/action   (N, 4)       float32 x_px, y_px, theta_rad, distance_px (policy image)
   samples/coverage_delta (N,)   float32 label for smoothing
   samples/iou_delta      (N,)   float32 label for alignment
   samples/slid_m   (N,)         float32 distance the tip actually slid
   samples/contact  (N,)         bool
-Rows are committed scene by scene: ``attrs['committed']`` holds the scene
+  samples/proposer (N,)         int8    index into PROPOSERS: where the pull came from
+A "scene" row is one labelled state; one crumple seed may give several
+(states along one rollout). Format 1 stores (no step, rollout, proposer)
+read as fresh crumples with random pulls.
+Rows are committed seed by seed: ``attrs['committed']`` holds the scene
 and sample counts of the last complete scene; opening the store for
 appending truncates anything beyond (a generation killed mid-scene).
 """
@@ -30,8 +36,12 @@ import zarr
 from drivers.errors import ConfigError
 from mock_hardware.physics import UNRECORDED_CELL_VERSION
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 DIFFICULTY_CODES = ("hard", "easy", "flat")
+# Who took the actions before a labelled state, and who proposed a labelled pull.
+ROLLOUTS = ("none", "oracle", "action_field", "heuristic")
+PROPOSERS = ("random", "action_field", "heuristic")
 
 _SCENE_FIELDS = {
     "seed": ((), "int64"),
@@ -39,6 +49,8 @@ _SCENE_FIELDS = {
     "difficulty": ((), "int8"),
     "coverage": ((), "float32"),
     "iou": ((), "float32"),
+    "step": ((), "int8"),
+    "rollout": ((), "int8"),
 }
 _SAMPLE_FIELDS = {
     "scene": ((), "int64"),
@@ -47,7 +59,10 @@ _SAMPLE_FIELDS = {
     "iou_delta": ((), "float32"),
     "slid_m": ((), "float32"),
     "contact": ((), "bool"),
+    "proposer": ((), "int8"),
 }
+# Fields a format-1 store lacks, and the value they read as.
+_V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0}
 
 
 @dataclass
@@ -60,6 +75,8 @@ class SceneRecord:
     coverage: float
     iou: float
     samples: dict[str, np.ndarray] = field(default_factory=dict)  # keys of _SAMPLE_FIELDS but "scene"
+    step: int = 0
+    rollout: int = 0
 
 
 class DataStore:
@@ -101,9 +118,16 @@ class DataStore:
         except Exception as exc:  # zarr raises several types for a damaged store
             raise ConfigError(f"{path} could not be opened as a data store: {exc}") from None
         version = group.attrs.get("format_version")
-        if version != FORMAT_VERSION:
-            raise ConfigError(f"{path} has data format {version}, this robot-app reads {FORMAT_VERSION}; regenerate it")
+        if version not in READABLE_VERSIONS:
+            raise ConfigError(f"{path} has data format {version}, this robot-app reads {READABLE_VERSIONS}; regenerate it")
+        if version != FORMAT_VERSION and mode != "r":
+            raise ConfigError(f"{path} has data format {version}; this robot-app only reads it: write new samples "
+                              "to another --out")
         return cls(path, group)
+
+    @property
+    def format_version(self) -> int:
+        return int(self.group.attrs.get("format_version"))
 
     def _truncate_to_committed(self) -> None:
         committed = self.committed
@@ -148,32 +172,47 @@ class DataStore:
 
     # --- writing -------------------------------------------------------------
     def append_scene(self, scene: SceneRecord) -> None:
+        self.append_scenes([scene])
+
+    def append_scenes(self, scenes: list[SceneRecord]) -> None:
+        """Append several labelled states (one seed's rollout) and commit them together."""
         committed = self.committed
-        index = committed["scenes"]
-        n = len(next(iter(scene.samples.values()))) if scene.samples else 0
-        self.group["scenes/rgb"].append(scene.rgb[None])
-        self.group["scenes/mask"].append(scene.mask[None])
-        for name in _SCENE_FIELDS:
-            self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
-        self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
-        for name, (tail, dtype) in _SAMPLE_FIELDS.items():
-            if name != "scene":
+        index, total = committed["scenes"], committed["samples"]
+        for scene in scenes:
+            n = len(next(iter(scene.samples.values()))) if scene.samples else 0
+            self.group["scenes/rgb"].append(scene.rgb[None])
+            self.group["scenes/mask"].append(scene.mask[None])
+            for name in _SCENE_FIELDS:
+                self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
+            self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
+            for name, (tail, dtype) in _SAMPLE_FIELDS.items():
+                if name == "scene":
+                    continue
                 # reshape: a scene whose pulls were all skipped has no rows,
                 # and np.asarray([]) would lose the trailing dimensions.
-                values = np.asarray(scene.samples[name], dtype=dtype).reshape(n, *tail)
-                self.group[f"samples/{name}"].append(values)
+                raw = scene.samples.get(name, np.full(n, _V1_DEFAULTS.get(name, 0)))
+                self.group[f"samples/{name}"].append(np.asarray(raw, dtype=dtype).reshape(n, *tail))
+            index, total = index + 1, total + n
         # Commit last: a crash before this line leaves rows that the next
-        # open truncates.
-        self.group.attrs["committed"] = {"scenes": index + 1, "samples": committed["samples"] + n}
+        # open truncates, so a seed is in the store whole or not at all.
+        self.group.attrs["committed"] = {"scenes": index, "samples": total}
 
     # --- reading -------------------------------------------------------------
+    def _read(self, kind: str, fields: dict, n: int) -> dict[str, np.ndarray]:
+        out = {}
+        for name, (tail, dtype) in fields.items():
+            if f"{kind}/{name}" in self.group:
+                out[name] = self.group[f"{kind}/{name}"][:n]
+            else:  # a format-1 store
+                out[name] = np.full((n, *tail), _V1_DEFAULTS[name], dtype=dtype)
+        return out
+
     def read_samples(self) -> dict[str, np.ndarray]:
-        n = self.n_samples
-        return {name: self.group[f"samples/{name}"][:n] for name in _SAMPLE_FIELDS}
+        return self._read("samples", _SAMPLE_FIELDS, self.n_samples)
 
     def read_scenes(self, with_images: bool = True) -> dict[str, np.ndarray]:
         s = self.n_scenes
-        out = {name: self.group[f"scenes/{name}"][:s] for name in _SCENE_FIELDS}
+        out = self._read("scenes", _SCENE_FIELDS, s)
         if with_images:
             out["rgb"] = self.group["scenes/rgb"][:s]
             out["mask"] = self.group["scenes/mask"][:s]

@@ -184,6 +184,46 @@ def data_generate(
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
 
+@data_app.command("expert")
+def data_expert(
+    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    seeds: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    oracle_fraction: Annotated[float, typer.Option(help="Share of scenes rolled out by the oracle (every state labelled); the rest by the action field (last state labelled).")] = 0.3,
+    candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).")] = 12,
+    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint that rolls out and proposes; default: the shipped one.")] = None,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local'.")] = None,
+    vertices: VerticesOpt = 400,
+) -> None:
+    """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
+    from tqdm import tqdm
+
+    from mock_hardware.garments import CATEGORIES
+    from robot_app.expert_data import ExpertDataConfig, generate_expert
+    from robot_app.oracle import OracleConfig
+
+    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
+    per_source = max(candidates // 3, 1)  # a third from the network, a sixth from the heuristic, the rest uniform
+    config = ExpertDataConfig(
+        categories=cats, hard_fraction=hard_fraction, oracle_fraction=oracle_fraction, vertices=vertices,
+        candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
+        checkpoint=str(checkpoint) if checkpoint else None,
+    )
+    bar = tqdm(total=seeds, unit="scene", dynamic_ncols=True)
+
+    def progress(n: int, pulls: int, elapsed: float) -> None:
+        bar.update(n)
+        bar.set_postfix(pulls=pulls, per_s=f"{pulls / max(elapsed, 1e-9):.2f}")
+
+    store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,
+                            ray_address=ray_address)
+    bar.close()
+    typer.echo(f"{out}: {store.n_scenes} labelled states, {store.n_samples} labelled pulls")
+
+
 @data_app.command("summary")
 def data_summary(
     store: Annotated[Path, typer.Argument(help="Zarr store written by `robot-app data generate`.")],

@@ -1,0 +1,194 @@
+"""The oracle: a planner with the simulator's privileged access.
+
+At each step it tries K candidate pulls, each from the same snapshot of the
+simulated cell, measures the true coverage each one reaches, and executes
+the best. Its candidates are the top pulls of the action field and of the
+heuristic plus uniform random ones, so it is at least as good as either on
+the state it sees (an upper bound for a one-step-greedy learned policy).
+Every tried pull is an outcome with its coverage change: the expert data
+generator labels them at no extra cost (``robot_app/expert_data.py``).
+
+It exists on the simulated cell only: a real garment cannot be put back.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.table_mapping import TableMapper
+from drivers.errors import CalibrationError, ConfigError, PolicyError, SafetyError
+from drivers.types import Frame, PullAction, PullCommand, PullResult
+from mock_hardware.cell import CellSnapshot, SimCell
+from mock_hardware.drivers import MockArm
+from policies.base import Policy, PolicyDecision
+from policies.geometry import PolicyImageSpec
+from policies.store import PROPOSERS
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    candidates: int = 16  # K pulls tried a step
+    from_action_field: int = 6
+    from_heuristic: int = 4
+    # The rest are uniform: a garment pixel, a direction, a length in the action field's range.
+    press_force_n: float = 3.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.candidates < 1:
+            raise ConfigError(f"the oracle needs at least one candidate a step, not {self.candidates}")
+        if min(self.from_action_field, self.from_heuristic) < 0 or \
+                self.from_action_field + self.from_heuristic > self.candidates:
+            raise ConfigError(f"the oracle's {self.from_action_field} action-field and {self.from_heuristic} heuristic "
+                              f"candidates must fit in its {self.candidates}")
+
+
+@dataclass
+class Outcome:
+    """One tried pull: what the cell reached, and how."""
+
+    action: PullAction  # camera pixels
+    proposer: int  # index into PROPOSERS
+    coverage_delta: float
+    after: CellSnapshot
+    command: PullCommand
+    result: PullResult
+
+
+class PullTrier:
+    """Tries pulls on the simulated cell from its current state and puts it back."""
+
+    def __init__(self, cell: SimCell, arm: MockArm, mapper: TableMapper, press_force_n: float) -> None:
+        self.cell, self.arm, self.mapper = cell, arm, mapper
+        self.press_force_n = press_force_n
+
+    def try_all(self, proposals: Sequence[tuple[PullAction, int]]) -> list[Outcome]:
+        """Each proposal run from the same state; refused ones (off the table, unreachable) are left out."""
+        before = self.cell.snapshot()
+        coverage_before = self.cell.coverage()
+        outcomes = []
+        for action, proposer in proposals:
+            try:
+                command = self.mapper.to_command(action, self.press_force_n)
+                result = self.arm.pull(command)  # a blow-up is put back and refused by the arm
+            except (CalibrationError, SafetyError):
+                self.cell.restore(before)
+                continue
+            outcomes.append(Outcome(action, proposer, self.cell.coverage() - coverage_before,
+                                    self.cell.snapshot(), command, result))
+            self.cell.restore(before)
+        return outcomes
+
+
+def random_proposals(mask: np.ndarray, count: int, d_range_px: tuple[float, float],
+                     rng: np.random.Generator) -> list[PullAction]:
+    """Uniform pulls: a garment pixel (sub-pixel start), a direction, a length."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return []
+    picks = rng.integers(len(xs), size=count)
+    return [PullAction(float(xs[i] + rng.uniform(-0.5, 0.5)), float(ys[i] + rng.uniform(-0.5, 0.5)),
+                       float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(*d_range_px)), 0.0) for i in picks]
+
+
+def clipped(action: PullAction, d_range_px: tuple[float, float]) -> PullAction:
+    """The pull with its length inside what the action field can say (so labels stay learnable)."""
+    return PullAction(action.x_px, action.y_px, action.theta_rad, float(np.clip(action.distance_px, *d_range_px)),
+                      action.score)
+
+
+class Proposer:
+    """The oracle's candidates on a frame: the learned field's and the heuristic's best, then uniform ones."""
+
+    def __init__(self, config: OracleConfig, action_field: Policy | None, heuristic: Policy,
+                 d_range_px: tuple[float, float]) -> None:
+        self.config = config
+        self.action_field, self.heuristic = action_field, heuristic
+        self.d_range_px = d_range_px
+        self.rng = np.random.default_rng([config.seed, 23])
+
+    def reseed(self, seed: int) -> None:
+        self.rng = np.random.default_rng([self.config.seed, seed, 23])
+
+    def proposals(self, frame: Frame, mask: np.ndarray,
+                  field_decision: PolicyDecision | None = None) -> list[tuple[PullAction, int]]:
+        c = self.config
+        out: list[tuple[PullAction, int]] = []
+        if self.action_field is not None and c.from_action_field:
+            decision = field_decision or self.action_field.act(frame, mask, k=c.from_action_field)
+            out += [(clipped(a, self.d_range_px), PROPOSERS.index("action_field"))
+                    for a in decision.candidates[: c.from_action_field]]
+        if c.from_heuristic:
+            decision = self.heuristic.act(frame, mask, k=c.from_heuristic)
+            out += [(clipped(a, self.d_range_px), PROPOSERS.index("heuristic"))
+                    for a in decision.candidates[: c.from_heuristic]]
+        out += [(a, PROPOSERS.index("random")) for a in random_proposals(mask, c.candidates - len(out), self.d_range_px, self.rng)]
+        return out
+
+
+def camera_d_range_px(cell: SimCell, spec: PolicyImageSpec = PolicyImageSpec()) -> tuple[float, float]:
+    """The action field's pull lengths in camera pixels."""
+    scale = cell.camera.intrinsics().width / spec.width
+    lo, hi = spec.d_range_px
+    return lo * scale, hi * scale
+
+
+class OracleArm(MockArm):
+    """The simulated tip, which executes a pull the oracle already tried by restoring its outcome.
+
+    The physics is deterministic, so restoring is the same as running it
+    again, at no cost.
+    """
+
+    def __init__(self, cell: SimCell, **kwargs) -> None:
+        super().__init__(cell, **kwargs)
+        self.tried: list[Outcome] = []
+
+    def pull(self, command: PullCommand) -> PullResult:
+        for outcome in self.tried:
+            if _same_command(outcome.command, command):
+                self.cell.restore(outcome.after)
+                self.tried = []
+                return outcome.result
+        self.tried = []
+        return super().pull(command)
+
+
+def _same_command(a: PullCommand, b: PullCommand) -> bool:
+    return (np.allclose(a.start_base, b.start_base, atol=1e-9) and np.allclose(a.direction_base, b.direction_base, atol=1e-9)
+            and abs(a.distance_m - b.distance_m) < 1e-9 and a.press_force_n == b.press_force_n)
+
+
+class OraclePolicy:
+    """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches."""
+
+    name = "oracle"
+
+    def __init__(self, cell: SimCell, arm: OracleArm, mapper: TableMapper, proposer: Proposer,
+                 press_force_n: float) -> None:
+        self.arm, self.proposer = arm, proposer
+        self.trier = PullTrier(cell, arm, mapper, press_force_n)
+        self.last_outcomes: list[Outcome] = []
+
+    def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
+        t0 = time.perf_counter()
+        if not mask.any():
+            raise PolicyError("the garment mask is empty: no garment in view, nothing to pull")
+        outcomes = self.trier.try_all(self.proposer.proposals(frame, mask))
+        if not outcomes:
+            raise PolicyError("the oracle could execute none of its candidate pulls")
+        outcomes.sort(key=lambda o: o.coverage_delta, reverse=True)
+        self.last_outcomes = outcomes
+        self.arm.tried = list(outcomes)
+        ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, o.coverage_delta)
+                  for o in outcomes]
+        return PolicyDecision(ranked[0], ranked[: max(k, 1)], None, time.perf_counter() - t0)
+
+
+def refuse_on_real_cell() -> None:
+    raise ConfigError("the oracle tries every candidate pull on a simulated copy of the garment and puts it back; "
+                      "a real garment cannot be put back. Use it with the simulated cell (--cell sim)")
