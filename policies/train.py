@@ -115,7 +115,8 @@ def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dic
         raise ConfigError(f"the stores were made on different simulated cells (versions {cells}): their scenes do not "
                           "share one physics; train on stores of one cell (`cell.version` in each store's zarr.json)")
     parts = [(store.read_scenes(), store.read_samples()) for store in stores]
-    seeds = np.concatenate([scenes["seed"] for scenes, _ in parts])
+    # One store may hold several states of one seed (a rollout); two stores must not share a seed.
+    seeds = np.concatenate([np.unique(scenes["seed"]) for scenes, _ in parts])
     if len(np.unique(seeds)) < len(seeds):
         raise ConfigError("the stores share scene seeds: the same scene would be trained on twice; "
                           "generate the other store from other seeds (--start-seed)")

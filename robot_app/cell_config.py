@@ -80,6 +80,10 @@ class RealCellConfig:
 
 def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_area_m2: float, echo=print):
     """Connect the real camera and arm, check the calibration belongs to them, and wire a trial."""
+    from robot_app.oracle import OracleRequest, refuse_on_real_cell
+
+    if isinstance(policy, OracleRequest):
+        refuse_on_real_cell()  # before anything connects
     from calibration.calibration_file import CellCalibration
     from drivers.realsense import RealSenseCamera
     from drivers.ur_arm import URArm

@@ -552,7 +552,7 @@ def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
-    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic or random.")] = "auto",
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, or oracle (simulated cell only: best of 16 tried pulls).")] = "auto",
     checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
@@ -584,6 +584,10 @@ def run_trial(
         from policies.action_field import DEFAULT_CHECKPOINT
 
         policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
+    if policy == "oracle" and cell != "sim":
+        from robot_app.oracle import refuse_on_real_cell
+
+        refuse_on_real_cell()
     chosen = make_policy(policy, seed, checkpoint)
     if cell == "sim":
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2)

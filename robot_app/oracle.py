@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -62,7 +63,7 @@ class Outcome:
 class PullTrier:
     """Tries pulls on the simulated cell from its current state and puts it back."""
 
-    def __init__(self, cell: SimCell, arm: MockArm, mapper: TableMapper, press_force_n: float) -> None:
+    def __init__(self, cell: SimCell, arm: "OracleArm", mapper: TableMapper, press_force_n: float) -> None:
         self.cell, self.arm, self.mapper = cell, arm, mapper
         self.press_force_n = press_force_n
 
@@ -72,9 +73,12 @@ class PullTrier:
         coverage_before = self.cell.coverage()
         outcomes = []
         for action, proposer in proposals:
+            # Every try starts from the restored state, the first too: a restored state is not bit-for-bit
+            # the live one (the solver's warm start is not in a snapshot), and cloth amplifies the difference.
+            self.cell.restore(before)
             try:
                 command = self.mapper.to_command(action, self.press_force_n)
-                result = self.arm.pull(command)  # a blow-up is put back and refused by the arm
+                result = self.arm.pull_fresh(command)  # a blow-up is put back and refused by the arm
             except (CalibrationError, SafetyError):
                 self.cell.restore(before)
                 continue
@@ -157,6 +161,10 @@ class OracleArm(MockArm):
         self.tried = []
         return super().pull(command)
 
+    def pull_fresh(self, command: PullCommand) -> PullResult:
+        """Run the pull in the physics, whatever was tried before."""
+        return super().pull(command)
+
 
 def _same_command(a: PullCommand, b: PullCommand) -> bool:
     return (np.allclose(a.start_base, b.start_base, atol=1e-9) and np.allclose(a.direction_base, b.direction_base, atol=1e-9)
@@ -187,6 +195,35 @@ class OraclePolicy:
         ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, o.coverage_delta)
                   for o in outcomes]
         return PolicyDecision(ranked[0], ranked[: max(k, 1)], None, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class OracleRequest:
+    """The oracle as named on the command line: it becomes an ``OraclePolicy`` once a simulated cell exists."""
+
+    config: OracleConfig = OracleConfig()
+    checkpoint: str | None = None  # the action field that proposes; None: the shipped one, if any
+    name: str = "oracle"
+
+    def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
+        refuse_on_real_cell()
+        raise AssertionError  # unreachable
+
+    def bind(self, cell: SimCell, mapper: TableMapper, press_force_n: float, **arm_options) -> tuple["OraclePolicy", OracleArm]:
+        """The oracle and the arm it executes with, on ``cell``."""
+        from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+        from policies.heuristic import HeuristicPolicy
+
+        weights = Path(self.checkpoint) if self.checkpoint else DEFAULT_CHECKPOINT
+        config = self.config
+        field_policy = None
+        if weights.exists():
+            field_policy = ActionFieldPolicy.from_checkpoint(weights)
+        else:  # no network shipped: its share goes to the uniform candidates
+            config = replace(config, from_action_field=0)
+        arm = OracleArm(cell, **arm_options)
+        proposer = Proposer(config, field_policy, HeuristicPolicy(), camera_d_range_px(cell))
+        return OraclePolicy(cell, arm, mapper, proposer, press_force_n), arm
 
 
 def refuse_on_real_cell() -> None:

@@ -13,7 +13,7 @@ from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
 # policies/action_field.py says why the action field has two modes.
-POLICIES = ("heuristic", "random", *ACTION_FIELD_POLICIES, "spatial_action_map")
+POLICIES = ("heuristic", "random", *ACTION_FIELD_POLICIES, "spatial_action_map", "oracle")
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
@@ -31,6 +31,10 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Pol
         from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, load_sam_checkpoint
 
         return load_sam_checkpoint(checkpoint or DEFAULT_SAM_CHECKPOINT)
+    if name == "oracle":
+        from robot_app.oracle import OracleConfig, OracleRequest
+
+        return OracleRequest(OracleConfig(seed=seed), str(checkpoint) if checkpoint else None)
     raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
 
 
@@ -65,7 +69,14 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
     camera = MockCamera(cell)
     camera.connect()
     background = Background.from_frame(camera.capture_background())
-    if setup.arm == "sim":
+    from robot_app.oracle import OracleRequest
+
+    if isinstance(policy, OracleRequest):
+        if setup.arm != "sim":
+            raise ConfigError("the oracle executes with the simulated cell's own tip; use --arm sim with --policy oracle")
+        T_base_camera = camera.T_base_camera
+        policy, arm = policy.bind(cell, TableMapper(camera.intrinsics, T_base_camera), config.press_force_n)
+    elif setup.arm == "sim":
         arm = MockArm(cell)
         T_base_camera = camera.T_base_camera
     elif setup.arm == "ur-sim":

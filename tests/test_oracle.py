@@ -1,0 +1,109 @@
+"""The oracle (best of K tried pulls) and the on-policy expert data it labels."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from calibration.table_mapping import TableMapper
+from drivers.errors import ConfigError
+from mock_hardware.drivers import MockArm, MockCamera
+from policies.store import PROPOSERS, ROLLOUTS, DataStore
+from robot_app.cli import app
+from robot_app.expert_data import ExpertDataConfig, generate_expert, seed_plan
+from robot_app.oracle import OracleConfig, OracleRequest
+from robot_app.sim_setup import make_sim_cell
+from robot_app.trial_setup import SimTrialSetup, make_policy, runner_on_cell
+from trials.record import read_record
+from trials.runner import TrialConfig
+from trials.stopping import StopRule
+
+# No network in these tests: the heuristic's best and uniform pulls keep them short.
+SMALL = OracleConfig(candidates=3, from_action_field=0, from_heuristic=1, seed=1)
+
+
+def test_the_oracle_executes_the_best_pull_it_tried_and_that_pull_is_what_the_physics_gives():
+    cell = make_sim_cell("tshirt", None, "hard", 4)
+    camera = MockCamera(cell)
+    mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    oracle, arm = OracleRequest(SMALL, checkpoint="/nonexistent.pt").bind(cell, mapper, 3.0)
+    start, coverage_before = cell.snapshot(), cell.coverage()
+    decision = oracle.act(camera.capture(), camera.ground_truth_mask(), k=3)
+    gains = [o.coverage_delta for o in oracle.last_outcomes]
+    assert len(gains) >= 2 and gains == sorted(gains, reverse=True)
+    # Every try was put back (to 1e-3: after a step MuJoCo's body positions lag its joint positions by one step).
+    assert cell.coverage() == pytest.approx(coverage_before, abs=1e-3)
+    arm.pull(mapper.to_command(decision.action, 3.0))  # executed by restoring the tried outcome
+    cached = cell.coverage()
+    assert cached - coverage_before == pytest.approx(gains[0], abs=1e-3)
+    # The same pull run in the physics from the same state reaches the same coverage: deterministic.
+    cell.restore(start)
+    MockArm(cell).pull(mapper.to_command(decision.action, 3.0))
+    assert cell.coverage() == pytest.approx(cached, abs=1e-3)
+
+
+def test_an_oracle_trial_gains_at_every_step_it_takes(tmp_path):
+    cell = make_sim_cell("tshirt", None, "hard", 5)
+    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_coverage=None), rerun=False)
+    policy = OracleRequest(SMALL, checkpoint="/nonexistent.pt")
+    result = runner_on_cell(cell, SimTrialSetup(seed=5), policy, tmp_path / "t", config).run()
+    assert result.actions == 2
+    record = read_record(tmp_path / "t")
+    assert record.start["policy"] == "oracle"
+    truth = [s["coverage_truth"] for s in record.steps]
+    # Best of three from each state: at least the uniform pull's best, and in practice a gain.
+    assert truth[-1] > truth[0]
+
+
+def test_the_oracle_is_refused_on_the_real_cell_before_anything_connects(tmp_path):
+    with pytest.raises(ConfigError, match="simulated"):
+        make_policy("oracle").act(None, np.ones((2, 2), bool))
+    result = CliRunner().invoke(app, ["run-trial", "--policy", "oracle", "--cell", str(tmp_path / "cell.toml")])
+    assert result.exit_code != 0
+    assert "cannot be put back" in str(result.exception) + result.output
+    with pytest.raises(ConfigError, match="--arm sim"):
+        runner_on_cell(make_sim_cell("tshirt", None, "easy", 1), SimTrialSetup(arm="ur-sim"), OracleRequest(SMALL),
+                       tmp_path / "u", TrialConfig(rerun=False))
+
+
+def test_oracle_config_refuses_more_proposals_than_candidates():
+    with pytest.raises(ConfigError, match="must fit"):
+        OracleConfig(candidates=4, from_action_field=3, from_heuristic=2)
+
+
+def _seed_with(config: ExpertDataConfig, rollout: str, steps: int) -> int:
+    return next(s for s in range(500) if (p := seed_plan(s, config)).rollout == rollout and p.steps == steps)
+
+
+@pytest.mark.slow
+def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp_path):
+    config = ExpertDataConfig(candidates=replace(SMALL, from_action_field=1), oracle_fraction=0.5, hard_fraction=1.0)
+    oracle_seed = _seed_with(config, "oracle", 1)
+    network_seed = _seed_with(config, "action_field", 1)
+    store = generate_expert(tmp_path / "s", [oracle_seed, network_seed], config)
+    scenes, samples = store.read_scenes(), store.read_samples()
+    by_seed = {int(s): i for i, s in enumerate(scenes["seed"])}
+    # The oracle's rollout labels its start and the state it reached; the network's only its last state.
+    assert sorted(scenes["seed"].tolist()) == sorted([oracle_seed, oracle_seed, network_seed])
+    oracle_rows = np.flatnonzero(scenes["seed"] == oracle_seed)
+    assert scenes["step"][oracle_rows].tolist() == [0, 1]
+    assert scenes["rollout"][oracle_rows].tolist() == [ROLLOUTS.index("none"), ROLLOUTS.index("oracle")]
+    assert scenes["step"][by_seed[network_seed]] == 1
+    assert scenes["rollout"][by_seed[network_seed]] == ROLLOUTS.index("action_field")
+    # The oracle's second state is where its best first pull led.
+    first = samples["scene"] == oracle_rows[0]
+    best = samples["coverage_delta"][first].max()
+    assert scenes["coverage"][oracle_rows[1]] == pytest.approx(scenes["coverage"][oracle_rows[0]] + best, abs=1e-3)
+    assert set(samples["proposer"].tolist()) <= set(range(len(PROPOSERS)))
+    assert PROPOSERS.index("action_field") in samples["proposer"]
+    # Pulls are stored in policy pixels, on the garment.
+    for row in range(store.n_scenes):
+        x, y = samples["action"][samples["scene"] == row, :2].T
+        assert scenes["mask"][row][np.round(y).astype(int).clip(0, 95), np.round(x).astype(int).clip(0, 127)].mean() > 0.5
+    n = store.n_samples
+    again = generate_expert(tmp_path / "s", [oracle_seed, network_seed], config)
+    assert again.n_samples == n  # nothing run twice
+    with pytest.raises(ConfigError, match="resume it with the same options"):
+        generate_expert(tmp_path / "s", [oracle_seed], replace(config, oracle_fraction=0.4))
+    assert DataStore.open(tmp_path / "s").format_version == 2
