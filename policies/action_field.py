@@ -26,13 +26,15 @@ from drivers.types import Frame, PullAction
 from policies.base import ActionField, PolicyDecision, top_k_in_mask
 from policies.checkpoint import load_checkpoint
 from policies.geometry import PolicyImageSpec
+from policies.inference import make_runner
 from policies.network import ActionFieldNet, fold_batch_norm
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_field.pt"
 
 
 class ActionFieldPolicy:
-    def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True) -> None:
+    def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True,
+                 backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto") -> None:
         # Its own copy with the batch norms folded into the convolutions (the
         # same maps to 1e-4, one pass over the data fewer a layer), laid out
         # channels-last, which runs the convolutions ~10 % faster on the CPU.
@@ -44,6 +46,9 @@ class ActionFieldPolicy:
         self.name = "action_field" if mirror_average else "action_field_single"
         if threads is not None:
             torch.set_num_threads(threads)
+        # torch, or OpenVINO (bf16 on AMX) converted from this folded copy (policies/inference.py).
+        self.runner = make_runner(self.net, backend, checkpoint, threads, precision)
+        self.backend = self.runner.backend
 
     @property
     def views(self) -> int:
@@ -52,23 +57,24 @@ class ActionFieldPolicy:
 
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,
-                        mirror_average: bool = True) -> "ActionFieldPolicy":
+                        mirror_average: bool = True, backend: str = "torch",
+                        precision: str = "auto") -> "ActionFieldPolicy":
         net, _ = load_checkpoint(path, kind="action_field")
-        return cls(net, threads, mirror_average)
+        return cls(net, threads, mirror_average, backend, path, precision)
 
-    def network_input(self, rgb: np.ndarray) -> torch.Tensor:
-        small = self.spec.resize_rgb(rgb)
-        x = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None]
-        return x.contiguous(memory_format=torch.channels_last)
+    def network_input(self, rgb: np.ndarray) -> np.ndarray:
+        """(views, 3, H, W) uint8: the image, and its mirrors when averaging."""
+        x = self.spec.resize_rgb(rgb).transpose(2, 0, 1)
+        if not self.mirror_average:
+            return np.ascontiguousarray(x[None])
+        return np.ascontiguousarray(np.stack([x, x[:, :, ::-1], x[:, ::-1, :], x[:, ::-1, ::-1]]))
 
-    @torch.inference_mode()
     def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The maps at the policy's resolution (mirror-averaged unless turned off)."""
-        x = self.network_input(rgb)
+        out = self.runner(self.network_input(rgb))
         if not self.mirror_average:
-            return {k: v[0].numpy() for k, v in self.net(x).items()}
-        views = torch.cat([x, x.flip(-1), x.flip(-2), x.flip(-2, -1)]).contiguous(memory_format=torch.channels_last)
-        return mirror_mean({k: v.numpy() for k, v in self.net(views).items()})
+            return {k: v[0] for k, v in out.items()}
+        return mirror_mean(out)
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         t0 = time.perf_counter()

@@ -42,10 +42,11 @@ def network_flops(net: torch.nn.Module, x: torch.Tensor) -> float:
     return float(counter.get_total_flops())
 
 
-def matmul_gflops(threads: int, n: int = 1024, repeats: int = 10) -> float:
-    """The machine's float32 matrix-multiply rate: the practical ceiling for these networks."""
+def matmul_gflops(threads: int, n: int = 1024, repeats: int = 10, dtype: torch.dtype = torch.float32) -> float:
+    """The machine's matrix-multiply rate in ``dtype``: the practical ceiling for these networks
+    (bf16 runs on the AMX units where the CPU has them)."""
     torch.set_num_threads(threads)
-    a, b = torch.randn(n, n), torch.randn(n, n)
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     best = min(time_ms(lambda: a @ b, repeats)) / 1000.0
     return 2 * n**3 / best / 1e9
 
@@ -57,7 +58,60 @@ def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3
     if net is not None and hasattr(policy, "network_input"):
         # Every image of a decision costs the same: count one, times the images (the spatial
         # action map's whole stack; four for a mirror-averaged action field).
-        x = policy.network_input(frame.rgb)
-        flops = network_flops(net, x[:1]) * len(x) * getattr(policy, "views", 1)
+        x = torch.as_tensor(np.ascontiguousarray(policy.network_input(frame.rgb)))
+        flops = network_flops(net, x[:1]) * len(x)
     return DecisionBench(name, statistics.median(times), float(np.percentile(times, 10)),
                          float(np.percentile(times, 90)), flops)
+
+
+def network_share_ms(policy, frame, repeats: int) -> float:
+    """Median time of the network pass alone in one decision (the rest is pre- and post-processing)."""
+    x = policy.network_input(frame.rgb)
+    if isinstance(x, torch.Tensor):
+        x = x.contiguous().numpy()
+    batch = getattr(policy, "batch", len(x))
+    return statistics.median(time_ms(lambda: [policy.runner(x[i : i + batch]) for i in range(0, len(x), batch)],
+                                     repeats))
+
+
+@dataclass
+class Agreement:
+    """How far one backend's chosen pulls lie from torch fp32's on the same images."""
+
+    images: int
+    same_pixel: float  # share of images with the same start pixel
+    median_px: float
+    p90_px: float
+    median_angle_deg: float
+    labelled: int  # images where both chosen pulls are labelled in the store
+    gain_torch: float
+    gain_other: float
+
+
+def decision_agreement(reference, other, rgb: np.ndarray, mask: np.ndarray,
+                       labels: list[dict[tuple[int, int], float]] | None = None) -> Agreement:
+    """Chosen pulls of ``other`` against ``reference`` on policy-resolution images.
+
+    ``labels`` maps, per image, a labelled pull's start pixel (col, row) to its true gain; where
+    both chosen pulls start on a labelled pixel their gains are compared.
+    """
+    from drivers.types import CameraIntrinsics, Frame
+
+    h, w = mask.shape[1:]
+    intr = CameraIntrinsics(w, h, float(w), float(w), w / 2, h / 2)
+    dist, angle, gains = [], [], []
+    for i in range(len(rgb)):
+        frame = Frame(np.ascontiguousarray(rgb[i]), np.zeros((h, w), np.float32), intr, 0.0)
+        a = reference.act(frame, mask[i], k=1).action
+        b = other.act(frame, mask[i], k=1).action
+        dist.append(float(np.hypot(a.x_px - b.x_px, a.y_px - b.y_px)))
+        angle.append(float(np.degrees(abs(np.angle(np.exp(1j * (a.theta_rad - b.theta_rad)))))))
+        if labels is not None:
+            ka, kb = (round(a.x_px), round(a.y_px)), (round(b.x_px), round(b.y_px))
+            if ka in labels[i] and kb in labels[i]:
+                gains.append((labels[i][ka], labels[i][kb]))
+    d = np.asarray(dist)
+    g = np.asarray(gains).reshape(-1, 2)
+    return Agreement(len(d), float(np.mean(d < 0.5)), float(np.median(d)), float(np.percentile(d, 90)),
+                     float(np.median(angle)), len(g), float(g[:, 0].mean()) if len(g) else float("nan"),
+                     float(g[:, 1].mean()) if len(g) else float("nan"))

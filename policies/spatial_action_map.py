@@ -141,8 +141,13 @@ def spatial_action_map_loss(net: SpatialActionMapNet, rgb: torch.Tensor, mask: t
 class SpatialActionMapPolicy:
     name = "spatial_action_map"
 
-    def __init__(self, net: SpatialActionMapNet, stack: StackConfig = StackConfig(), batch: int = 16) -> None:
+    def __init__(self, net: SpatialActionMapNet, stack: StackConfig = StackConfig(), batch: int = 16,
+                 backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto") -> None:
+        from policies.inference import make_runner
+
         self.net = net.eval().to(memory_format=torch.channels_last)
+        self.runner = make_runner(self.net, backend, checkpoint, precision=precision)
+        self.backend = self.runner.backend
         self.stack = stack
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
         self.batch = batch
@@ -162,8 +167,9 @@ class SpatialActionMapPolicy:
         copies = self.network_input(frame.rgb)
         small_mask = torch.from_numpy(self.spec.resize_mask(mask))[None, None].float()
         copy_masks = transform_stack(small_mask.expand(self.stack.size, -1, -1, -1), self._thetas, mode="nearest")[:, 0] > 0.5
-        values = torch.cat([self.net(copies[i : i + self.batch]) for i in range(0, len(copies), self.batch)])
-        values = values.masked_fill(~copy_masks, -np.inf).numpy()
+        stack = copies.contiguous().numpy()
+        values = np.concatenate([self.runner(stack[i : i + self.batch]) for i in range(0, len(stack), self.batch)])
+        values = np.where(copy_masks.numpy(), values, -np.inf)
         n_scales = len(self.stack.scales)
         # Best pixel of each copy, then the best copies: candidates across directions and lengths.
         best = values.reshape(len(values), -1).max(axis=1)
@@ -186,10 +192,10 @@ class SpatialActionMapPolicy:
         return PolicyDecision(candidates[0], candidates, None, time.perf_counter() - t0)
 
 
-def load_sam_checkpoint(path: Path) -> SpatialActionMapPolicy:
+def load_sam_checkpoint(path: Path, backend: str = "torch") -> SpatialActionMapPolicy:
     from policies.checkpoint import load_checkpoint
 
     net, payload = load_checkpoint(path, kind="spatial_action_map")
     stack = payload["extra"].get("stack", {})
     config = StackConfig(stack["rotations"], tuple(stack["scales"]), stack["base_distance_px"]) if stack else StackConfig()
-    return SpatialActionMapPolicy(net, config)
+    return SpatialActionMapPolicy(net, config, backend=backend, checkpoint=path)

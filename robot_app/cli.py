@@ -440,20 +440,23 @@ def bench_kinematics(
 def bench_policy(
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     untrained: Annotated[bool, typer.Option(help="Time an untrained network of the default configuration instead.")] = False,
-    threads: Annotated[str, typer.Option(help="Comma-separated torch thread counts to time.")] = "1,2",
+    threads: Annotated[str, typer.Option(help="Comma-separated thread counts to time.")] = "1",
     repeats: Annotated[int, typer.Option(help="Timed decisions per case.")] = 30,
+    backends: Annotated[str, typer.Option(help="Comma-separated runtimes to time side by side: torch, openvino.")] = "torch,openvino",
     sam_checkpoint: Annotated[Optional[Path], typer.Option(help="Spatial-action-map checkpoint (default: the shipped one, else untrained).")] = None,
 ) -> None:
-    """Decision time (image in, action out), FLOPs and achieved FLOP rate of each policy."""
+    """Decision time (frame in, pull out) of each policy on each runtime, its network share, FLOPs and FLOP rate."""
     import torch
 
     from mock_hardware.drivers import MockCamera
-    from policies.action_field import ActionFieldPolicy
-    from policies.benchmark import bench_decision, matmul_gflops
+    from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+    from policies.benchmark import bench_decision, matmul_gflops, network_share_ms
+    from policies.checkpoint import load_checkpoint
     from policies.heuristic import HeuristicPolicy
+    from policies.inference import resolve_backend
     from policies.network import ActionFieldNet
+    from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, SpatialActionMapNet, SpatialActionMapPolicy, load_sam_checkpoint
     from robot_app.sim_setup import make_sim_cell
-    from robot_app.trial_setup import make_policy
     from trials.segmentation import Background, segment
 
     cell = make_sim_cell("tshirt", None, "hard", 1_000_000)
@@ -461,37 +464,95 @@ def bench_policy(
         background = Background.from_frame(camera.capture_background())
         frame = camera.capture()
     mask = segment(frame, background).mask
-    from policies.spatial_action_map import SpatialActionMapNet, SpatialActionMapPolicy
-
-    field = ActionFieldPolicy(ActionFieldNet()) if untrained else make_policy("action_field", 0, checkpoint)
-    # The paper's one-image pass, beside the default mirror-averaged one (four images in one batch).
-    single = ActionFieldPolicy(field.net, mirror_average=False)
-    # Speed does not depend on the weights: without a trained baseline, time an untrained one.
-    try:
-        sam = SpatialActionMapPolicy(SpatialActionMapNet()) if untrained else make_policy("spatial_action_map", 0, sam_checkpoint)
-    except RobotAppError:
-        sam = SpatialActionMapPolicy(SpatialActionMapNet())
-    typer.echo(f"640x480 frame, {field.spec.width}x{field.spec.height} network input, "
-               f"{'untrained' if untrained else 'trained'} action field; spatial action map of {sam.stack.rotations} "
-               f"rotations x {len(sam.stack.scales)} scales; {repeats} decisions each")
-    typer.echo("policy         threads  median ms  p10-p90 ms   GFLOP/decision  achieved GFLOP/s  matmul GFLOP/s")
+    weights = None if untrained else (checkpoint or DEFAULT_CHECKPOINT)
+    net = ActionFieldNet() if weights is None else load_checkpoint(weights, kind="action_field")[0]
+    sam_weights = None if untrained else (sam_checkpoint or DEFAULT_SAM_CHECKPOINT)
+    if sam_weights is not None and not Path(sam_weights).exists():
+        sam_weights = None  # speed does not depend on the weights: time an untrained one
+    runtimes = [resolve_backend(b.strip()) for b in backends.split(",") if b.strip()]
+    typer.echo(f"640x480 frame, {net.config.width}x{net.config.height} network input, "
+               f"{'untrained' if weights is None else 'trained'} action field; {repeats} decisions each")
+    typer.echo("policy        backend   precision threads  decision ms  p10-p90 ms  network ms  GFLOP/dec  GFLOP/s  "
+               "of fp32 / bf16 matmul peak")
     for n in (int(t) for t in threads.split(",")):
         torch.set_num_threads(n)
-        peak = matmul_gflops(n)
-        results = {}
-        for name, policy in (("action_field", field), ("af_single", single), ("spatial_map", sam),
-                             ("heuristic", HeuristicPolicy())):
-            # The spatial action map takes seconds a decision: fewer repeats, one warm-up call.
-            slow = name == "spatial_map"
-            b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if slow else repeats, warmup=1 if slow else 3)
-            results[name] = b
-            flops = f"{b.flops / 1e9:14.3f}" if b.flops else f"{'-':>14}"
-            rate = f"{b.gflops_per_s():16.1f}" if b.flops else f"{'-':>16}"
-            typer.echo(f"{name:<14} {n:>7}  {b.median_ms:9.1f}  {b.p10_ms:5.1f}-{b.p90_ms:<6.1f} {flops}  {rate}  {peak:14.1f}")
-        for name in ("action_field", "af_single"):
-            ratio = results["spatial_map"].median_ms / results[name].median_ms
-            typer.echo(f"spatial action map / {name} decision time at {n} thread(s): {ratio:.1f}x "
-                       "(the paper: 186.0 / 22.6 ms = 8.2x against Cloth Funnels on a GPU)")
+        peak32, peak16 = matmul_gflops(n), matmul_gflops(n, dtype=torch.bfloat16)
+        results: dict[tuple[str, str], float] = {}
+        for backend in runtimes:
+            sam_net = SpatialActionMapNet() if sam_weights is None else None
+            policies = (
+                ("action_field", ActionFieldPolicy(net, n, True, backend, weights)),
+                ("af_single", ActionFieldPolicy(net, n, False, backend, weights)),
+                ("spatial_map", SpatialActionMapPolicy(sam_net, backend=backend) if sam_net is not None
+                 else load_sam_checkpoint(sam_weights, backend)),
+            )
+            for name, policy in policies:
+                slow = name == "spatial_map" and backend == "torch"  # seconds a decision: fewer repeats
+                b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if slow else repeats,
+                                   warmup=1 if slow else 3)
+                network = network_share_ms(policy, frame, 3 if slow else repeats)
+                results[(name, backend)] = b.median_ms
+                rate = b.flops / (network / 1e3) / 1e9
+                typer.echo(f"{name:<13} {backend:<9} {policy.runner.precision:<9} {n:>7}  {b.median_ms:11.1f}  "
+                           f"{b.p10_ms:5.1f}-{b.p90_ms:<6.1f}{network:10.1f}  {b.flops / 1e9:9.2f}  {rate:7.0f}  "
+                           f"{rate / peak32:5.2f} / {rate / peak16:4.2f}")
+        h = bench_decision("heuristic", HeuristicPolicy(), frame, mask, repeats)
+        typer.echo(f"{'heuristic':<13} {'-':<9} {'-':<9} {n:>7}  {h.median_ms:11.1f}  {h.p10_ms:5.1f}-{h.p90_ms:<6.1f}")
+        typer.echo(f"matmul peaks at {n} thread(s): fp32 {peak32:.0f} GFLOP/s, bf16 {peak16:.0f} GFLOP/s")
+        for backend in runtimes:
+            for name in ("action_field", "af_single"):
+                typer.echo(f"spatial action map / {name} on {backend}: "
+                           f"{results[('spatial_map', backend)] / results[(name, backend)]:.1f}x")
+        if len(runtimes) > 1 and "torch" in runtimes:
+            for name in ("action_field", "af_single", "spatial_map"):
+                others = [b for b in runtimes if b != "torch"]
+                for other in others:
+                    typer.echo(f"{name}: torch / {other} {results[(name, 'torch')] / results[(name, other)]:.1f}x")
+
+
+@bench_app.command("backends")
+def bench_backends(
+    store: Annotated[Path, typer.Option(help="Data store whose held-out images the decisions are compared on.")],
+    images: Annotated[int, typer.Option(help="Held-out images to compare on.")] = 200,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
+    int8: Annotated[bool, typer.Option(help="Also OpenVINO int8 (NNCF, calibrated on 200 training images of the store).")] = False,
+) -> None:
+    """Do the runtimes choose the same pulls as torch fp32? Pixel distance, angle, and true gain where labelled."""
+    from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+    from policies.benchmark import decision_agreement
+    from policies.store import PROPOSERS, DataStore
+    from policies.train import held_out
+
+    opened = DataStore.open(store)
+    scenes, samples = opened.read_scenes(), opened.read_samples()
+    val = np.flatnonzero(held_out(scenes["seed"], 0.1))[:images]
+    train_rows = np.flatnonzero(~held_out(scenes["seed"], 0.1))[:200]
+    # A labelled pull at a start pixel: the store's own action-field candidates are the torch policy's picks.
+    labels = []
+    for row in val:
+        at = samples["scene"] == row
+        labels.append({(round(float(x)), round(float(y))): float(g) for (x, y, _, _), g, who in
+                       zip(samples["action"][at], samples["coverage_delta"][at], samples["proposer"][at])
+                       if who == PROPOSERS.index("action_field")})
+    weights = checkpoint or DEFAULT_CHECKPOINT
+    torch_policy = ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="torch")
+    others = [("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino", precision="f32")),
+              ("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino"))]
+    if int8:
+        calibration = lambda: [scenes["rgb"][r].transpose(2, 0, 1) for r in train_rows]  # noqa: E731
+        from policies.action_field import ActionFieldPolicy as AF
+        from policies.checkpoint import load_checkpoint
+        from policies.inference import make_runner
+
+        q = AF(load_checkpoint(weights, kind="action_field")[0], threads=1, checkpoint=weights)
+        q.runner = make_runner(q.net, "openvino", weights, 1, "int8", calibration)
+        others.append(("openvino", q))
+    typer.echo(f"{len(val)} held-out images of {store}; chosen pull against torch fp32 (mirror-averaged)")
+    typer.echo("backend   precision  same pixel  median px  p90 px  median angle deg  labelled  gain torch  gain other")
+    for name, policy in others:
+        a = decision_agreement(torch_policy, policy, scenes["rgb"][val], scenes["mask"][val], labels)
+        typer.echo(f"{name:<9} {policy.runner.precision:<9} {a.same_pixel:10.1%}  {a.median_px:9.2f}  {a.p90_px:6.2f}  "
+                   f"{a.median_angle_deg:16.2f}  {a.labelled:8d}  {a.gain_torch:+10.4f}  {a.gain_other:+10.4f}")
 
 
 @app.command("train")
@@ -568,6 +629,7 @@ def run_trial(
     out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>).")] = None,
     dry_run: Annotated[bool, typer.Option(help="Plan and log every action without moving.")] = False,
     random_appearance: Annotated[bool, typer.Option(help="Simulated cell: colours and light from the seed.")] = False,
+    backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
 ) -> None:
     """Run a smoothing trial: capture, segment, decide, pull, until plateau or max actions."""
     from robot_app.trial_setup import SimTrialSetup, default_trial_folder, make_policy, sim_trial_runner
@@ -588,7 +650,7 @@ def run_trial(
         from robot_app.oracle import refuse_on_real_cell
 
         refuse_on_real_cell()
-    chosen = make_policy(policy, seed, checkpoint)
+    chosen = make_policy(policy, seed, checkpoint, backend)
     if cell == "sim":
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2)
         runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)

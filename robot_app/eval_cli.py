@@ -34,12 +34,14 @@ def eval_cmd(
         help="Spatial-action-map checkpoint (default: policies/checkpoints/spatial_action_map.pt).")] = None,
     replace: Annotated[bool, typer.Option(
         help="Results in OUT of a named policy made with other weights are moved to OUT/replaced/ and run again.")] = False,
+    backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
     from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
     from policies.base import ACTION_FIELD_POLICIES
+    from policies.inference import resolve_backend
     from robot_app.trial_setup import POLICIES, make_policy
     from trials.evaluation import EvalConfig, checkpoint_path, evaluate, markdown_table, summarize, write_reports
 
@@ -51,10 +53,11 @@ def eval_cmd(
         repeat_radius_px=repeat_radius_px,
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
+        backend=resolve_backend(backend),
     )
     for name in (*ACTION_FIELD_POLICIES, "spatial_action_map"):
         if name in config.policies:
-            make_policy(name, 0, checkpoint_path(name, config))  # a missing checkpoint fails here, before any scene runs
+            make_policy(name, 0, checkpoint_path(name, config), config.backend)  # a missing checkpoint fails here, before any scene runs
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:

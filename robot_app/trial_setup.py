@@ -16,7 +16,8 @@ from trials.segmentation import Background, segment
 POLICIES = ("heuristic", "random", *ACTION_FIELD_POLICIES, "spatial_action_map", "oracle")
 
 
-def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Policy:
+def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch") -> Policy:
+    """A policy by name; ``backend`` runs the learned ones (torch, openvino, or auto: OpenVINO when installed)."""
     from policies.heuristic import HeuristicPolicy, RandomPolicy
 
     if name == "heuristic":
@@ -26,11 +27,12 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None) -> Pol
     if name in ACTION_FIELD_POLICIES:
         from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
 
-        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT, mirror_average=name == "action_field")
+        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT, mirror_average=name == "action_field",
+                                                 backend=backend)
     if name == "spatial_action_map":
         from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, load_sam_checkpoint
 
-        return load_sam_checkpoint(checkpoint or DEFAULT_SAM_CHECKPOINT)
+        return load_sam_checkpoint(checkpoint or DEFAULT_SAM_CHECKPOINT, backend)
     if name == "oracle":
         from robot_app.oracle import OracleConfig, OracleRequest
 

@@ -44,6 +44,8 @@ class EvalConfig:
     checkpoint: str | None = None  # action field; None: the shipped one
     sam_checkpoint: str | None = None  # spatial-action-map baseline; None: its default path
     workers: int = 2
+    # Runtime of the learned policies (policies/inference.py); bf16 can move a decision.
+    backend: str = "torch"
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
@@ -72,9 +74,10 @@ _POLICIES: dict[str, object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
-_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version")
+_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version",
+                 "backend")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION, "backend": "torch"}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
@@ -183,7 +186,7 @@ def _policy(name: str, seed: int, config: EvalConfig):
     if name == "random":
         return make_policy(name, seed)  # its own stream per scene, reproducible
     if name not in _POLICIES:
-        _POLICIES[name] = make_policy(name, seed, checkpoint_path(name, config))
+        _POLICIES[name] = make_policy(name, seed, checkpoint_path(name, config), config.backend)
     return _POLICIES[name]
 
 
