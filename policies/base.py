@@ -46,20 +46,38 @@ class Policy(Protocol):
 
 
 def top_k_in_mask(score: np.ndarray, mask: np.ndarray, k: int, min_separation_px: float = 3.0) -> list[tuple[int, int]]:
-    """(row, col) of the k best scores inside the mask, a few pixels apart."""
-    if not mask.any():
+    """(row, col) of the k best scores inside the mask, a few pixels apart (greedy, best first)."""
+    if not mask.any() or k < 1:
         return []
-    masked = np.where(mask, score, -np.inf)
-    order = np.argsort(masked, axis=None)[::-1]
+    h, w = score.shape
+    flat = np.where(mask, score, -np.inf).ravel()
+    inside = int(mask.sum())
+    # A disk of the separation around each pick is taken out; its offsets, once.
+    reach = int(np.ceil(min_separation_px))
+    dy, dx = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    near = dy**2 + dx**2 < min_separation_px**2
+    dy, dx = dy[near], dx[near]
+    taken = np.zeros(h * w, bool)
     picks: list[tuple[int, int]] = []
-    for flat in order:
-        r, c = divmod(int(flat), score.shape[1])
-        if not np.isfinite(masked[r, c]):
-            break
-        if all((r - pr) ** 2 + (c - pc) ** 2 >= min_separation_px**2 for pr, pc in picks):
+    # Sort the best few hundred pixels first; the rest only when they hold too few picks.
+    shortlist = min(inside, 64 * k)
+    order = np.argpartition(flat, flat.size - shortlist)[flat.size - shortlist :]
+    order = order[np.argsort(-flat[order], kind="stable")]
+    for attempt in range(2):
+        for index in order.tolist():
+            if taken[index]:
+                continue
+            r, c = divmod(index, w)
             picks.append((r, c))
             if len(picks) == k:
-                break
+                return picks
+            rows, cols = r + dy, c + dx
+            keep = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+            taken[rows[keep] * w + cols[keep]] = True
+        if shortlist == inside or attempt:
+            break
+        rest = np.argsort(-flat, kind="stable")[:inside]
+        order = rest[~np.isin(rest, order)]
     return picks
 
 

@@ -100,3 +100,29 @@ def test_backend_choices_are_checked(monkeypatch):
         resolve_backend("openvino")
     with pytest.raises(ConfigError, match="runs in f32"):
         make_runner(ActionFieldNet(), "torch", precision="bf16")
+
+
+@pytest.mark.parametrize("separation", [1.0, 3.0, 16.0])
+def test_top_k_picks_are_the_greedy_best_pixels_a_separation_apart(separation):
+    from policies.base import top_k_in_mask
+
+    rng = np.random.default_rng(int(separation))
+    score = rng.random((96, 128)).astype(np.float32)
+    mask = np.zeros((96, 128), bool)
+    mask[20:70, 30:100] = True
+    picks = top_k_in_mask(score, mask, 20, separation)
+    assert all(mask[r, c] for r, c in picks)
+    if len(picks) < 20:  # only when no garment pixel is left that far from every pick
+        assert separation == 16.0
+        values_floor = -np.inf
+    else:
+        values_floor = None
+    values = [score[r, c] for r, c in picks]
+    assert values == sorted(values, reverse=True)
+    for i, (r, c) in enumerate(picks):
+        for pr, pc in picks[:i]:
+            assert (r - pr) ** 2 + (c - pc) ** 2 >= separation**2
+    # Greedy: every garment pixel better than the last pick lies near an earlier pick.
+    ys, xs = np.nonzero(mask & (score > (values[-1] if values_floor is None else values_floor)))
+    for y, x in zip(ys, xs):
+        assert (y, x) in picks or min((y - r) ** 2 + (x - c) ** 2 for r, c in picks) < separation**2
