@@ -138,6 +138,7 @@ class TrainingData:
         labels = samples[config.label].astype(np.float32)
         kept = prune_indices(labels, config.prune)
         self.raw_labels = labels
+        self.raw_scene, self.raw_action = samples["scene"], samples["action"]
         self.scene = samples["scene"][kept]
         self.action = samples["action"][kept].astype(np.float32)
         self.label = labels[kept]
@@ -199,6 +200,39 @@ class TrainingData:
             "action": torch.from_numpy(action),
             "label": torch.from_numpy(self.label[idx] * score_scale),
         }
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """How well the score ranks a state's labelled pulls (every pull, before pruning)."""
+
+    states: int
+    within_001: float  # share of states whose best-scored pull gains within 0.01 of the state's best
+    regret: float  # mean of (best gain - gain of the best-scored pull)
+    chance_within_001: float  # the same share for a pull drawn at random from the state's
+
+
+def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batch: int = 32) -> Ranking:
+    """Rank each state's labelled pulls by the network's score at their start pixels."""
+    with torch.inference_mode():
+        scores = np.concatenate([predict_maps(net, data.rgb[scenes[i : i + batch]])["score"]
+                                 for i in range(0, len(scenes), batch)]) if len(scenes) else np.zeros((0, 1, 1))
+    hits, regrets, chance = [], [], []
+    h, w = scores.shape[1:] if len(scenes) else (1, 1)
+    for score, scene in zip(scores, scenes):
+        rows = np.flatnonzero(data.raw_scene == scene)
+        if len(rows) < 2:
+            continue
+        gains = data.raw_labels[rows]
+        x = np.clip(np.round(data.raw_action[rows, 0]).astype(int), 0, w - 1)
+        y = np.clip(np.round(data.raw_action[rows, 1]).astype(int), 0, h - 1)
+        chosen = gains[int(np.argmax(score[y, x]))]
+        hits.append(chosen >= gains.max() - 0.01)
+        regrets.append(gains.max() - chosen)
+        chance.append(np.mean(gains >= gains.max() - 0.01))
+    n = len(hits)
+    return Ranking(n, float(np.mean(hits)) if n else float("nan"), float(np.mean(regrets)) if n else float("nan"),
+                   float(np.mean(chance)) if n else float("nan"))
 
 
 def epoch_lr(config: TrainConfig, epoch: int) -> float:
@@ -319,6 +353,9 @@ def train(
     map_scenes = np.unique(data.scene[data.val_idx])[:4] if config.model == "action_field" else np.zeros(0, int)
     # The field's outwardness on the rim of up to 32 held-out scenes: a diagnostic (policies/map_figure.py).
     rim_scenes = np.unique(data.scene[data.val_idx])[:32] if config.model == "action_field" else np.zeros(0, int)
+    # Every held-out state with two or more labelled pulls: does the score rank them?
+    val_states = np.unique(data.raw_scene[np.isin(data.scene_seed[data.raw_scene], data.val_seeds)])
+    rank_scenes = val_states if config.model == "action_field" else np.zeros(0, int)
     t_start = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()
@@ -331,6 +368,10 @@ def train(
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
         if len(rim_scenes):
             row["val_edge_outwardness"] = edge_outwardness(predict_maps(net, data.rgb[rim_scenes]), data.mask[rim_scenes])
+        if len(rank_scenes):
+            ranked = ranking(net, data, rank_scenes)
+            row.update(val_rank_states=ranked.states, val_rank_within_001=ranked.within_001,
+                       val_rank_regret=ranked.regret, val_rank_chance=ranked.chance_within_001)
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
@@ -344,6 +385,9 @@ def train(
         if len(map_scenes):
             write_map_figure(net, data.rgb[map_scenes], data.mask[map_scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
         rim = f"  rim outwardness {row['val_edge_outwardness']:+.2f}" if "val_edge_outwardness" in row else ""
+        if "val_rank_within_001" in row:
+            rim += (f"  best-scored pull within 0.01 of the best on {row['val_rank_within_001']:.0%} of "
+                    f"{row['val_rank_states']} states (chance {row['val_rank_chance']:.0%})")
         progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}{rim}  "
                  f"({row['seconds']:.0f} s)")
     progress(f"trained in {time.perf_counter() - t_start:.0f} s")
