@@ -98,10 +98,12 @@ class CellCalibration:
             raise CalibrationError(f"{path} is calibration format {version}, newer than this robot-app reads; upgrade robot-app")
         try:
             T = np.asarray(data["T_camera"], dtype=float)
-            if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError("T_camera is not a 4x4 matrix of finite numbers")
+            if not np.allclose(T[3], [0, 0, 0, 1]):
                 raise ValueError("T_camera is not a 4x4 homogeneous transform")
-            if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-                raise ValueError("T_camera's rotation is not orthonormal")
+            if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) or np.linalg.det(T[:3, :3]) < 0:
+                raise ValueError("T_camera's rotation is not a proper rotation (orthonormal, determinant +1)")
             intr = data["intrinsics"]
             calibration = cls(
                 camera_serial=str(data["camera_serial"]),
@@ -118,7 +120,10 @@ class CellCalibration:
                 created_utc=str(data["created_utc"]),
                 version=version,
             )
-        except (KeyError, TypeError, ValueError) as exc:
+            _check_intrinsics(calibration.intrinsics)
+            if not np.all(np.isfinite(calibration.table_plane.normal)) or not np.isfinite(calibration.table_plane.offset_m):
+                raise ValueError("table_plane holds non-finite numbers")
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise CalibrationError(f"calibration file {path} is damaged ({exc}); {redo}") from None
         if camera_serial is not None and calibration.camera_serial != camera_serial:
             raise CalibrationError(
@@ -130,3 +135,14 @@ class CellCalibration:
                 f"{path} was made for robot {calibration.robot_identity}, not {robot_identity}; {redo}"
             )
         return calibration
+
+
+def _check_intrinsics(intr: CameraIntrinsics) -> None:
+    values = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, *intr.distortion)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in values):
+        raise ValueError("intrinsics hold a value that is not a finite number")
+    if intr.fx <= 0 or intr.fy <= 0:
+        raise ValueError(f"intrinsics fx = {intr.fx}, fy = {intr.fy}: focal lengths must be positive")
+    if intr.width < 1 or intr.height < 1 or not (0 <= intr.cx <= intr.width and 0 <= intr.cy <= intr.height):
+        raise ValueError(f"intrinsics {intr.width}x{intr.height} with principal point ({intr.cx}, {intr.cy}) "
+                         "outside the image")

@@ -31,6 +31,18 @@ class SafetyError(ArmError):
     """A motion was refused or aborted because it would be unsafe."""
 
 
+class ForceLimitError(SafetyError):
+    """The measured force passed the hard limit during a motion: something was hit.
+
+    Unlike a refused plan, this ends the trial: another press planned from the
+    image taken before the collision is not safe.
+    """
+
+
+class TrialInterrupted(RobotAppError):
+    """SIGTERM (timeout, systemd, docker stop) asked the trial to stop; raised from the signal handler."""
+
+
 class CalibrationError(RobotAppError):
     """A calibration is missing, corrupt, or belongs to other hardware."""
 

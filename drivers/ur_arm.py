@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from drivers.protocols import ConnectedInWith
-from drivers.errors import ArmError, SafetyError
+from drivers.errors import ArmError, ConfigError, ForceLimitError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.types import PullCommand, PullResult
 from drivers.workspace import longest_slide_inside, shortened_note
@@ -74,6 +74,34 @@ class URConfig:
     shorten_to_workspace: bool = True
     min_slide_m: float = 0.03
     workspace_margin_m: float = 0.01
+    # The slide may take at most this multiple of distance / speed (plus slide_time_margin_s).
+    slide_time_factor: float = 2.0
+    slide_time_margin_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        positive = ("approach_height_m", "move_speed_m_s", "move_accel_m_s2", "contact_speed_m_s", "slide_speed_m_s",
+                    "slide_accel_m_s2", "press_force_n", "hard_force_limit_n", "max_press_travel_m", "period_s",
+                    "watchdog_hz", "slide_time_factor")
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+                raise ConfigError(f"arm {name} = {value!r} must be a positive number")
+        check_press_force(self.press_force_n, self.hard_force_limit_n, "arm press_force_n")
+        if self.slide_speed_m_s > 0.5 or self.move_speed_m_s > 1.0:
+            raise ConfigError(f"arm speeds {self.slide_speed_m_s} / {self.move_speed_m_s} m/s are beyond a pull's "
+                              "(slide at most 0.5 m/s, moves at most 1.0 m/s)")
+        for name in ("tcp_offset", "clear_pose"):
+            value = getattr(self, name)
+            if len(value) != 6 or not all(isinstance(v, (int, float)) and np.isfinite(v) for v in value):
+                raise ConfigError(f"arm {name} = {value!r} must be six finite numbers (x, y, z m, rotation vector)")
+
+
+def check_press_force(force_n: float, hard_limit_n: float, what: str = "press force") -> None:
+    """A press force must push down, and stay under the arm's hard limit."""
+    if isinstance(force_n, bool) or not isinstance(force_n, (int, float)) or not np.isfinite(force_n) \
+            or not 0.0 < force_n <= hard_limit_n:
+        raise SafetyError(f"{what} {force_n!r} N is outside (0, {hard_limit_n:g}] N: it must press down, at most "
+                          f"the arm's hard limit (hard_force_limit_n)")
 
 
 def _default_interfaces(ip: str) -> tuple[Any, Any]:
@@ -112,6 +140,7 @@ class URArm(ConnectedInWith):
         self.receive: Any = None
         self.kinematics = URKinematics(config.model, pose_to_matrix(config.tcp_offset))
         self.last_plan_note = ""
+        self.safe_state: dict[str, bool] | None = None  # what the last abort reached
 
     # --- connection --------------------------------------------------------------
     def connect(self) -> None:
@@ -179,6 +208,15 @@ class URArm(ConnectedInWith):
         return [float(xyz[0]), float(xyz[1]), float(xyz[2]), *DOWN_RV]
 
     def move_clear(self) -> None:
+        """To the clear pose; first force mode off and, if the tip is low, straight up (never sideways while pressing)."""
+        if self.control is None:
+            return
+        self.control.forceModeStop()
+        tcp = np.asarray(self.receive.getActualTCPPose())
+        safe_z = self.config.table_z_m + self.config.approach_height_m
+        if tcp[2] < safe_z - 1e-3:
+            self._checked(self.control.moveL, self._pose(np.array([tcp[0], tcp[1], safe_z])),
+                          self.config.move_speed_m_s, self.config.move_accel_m_s2)
         self._checked(self.control.moveL, list(self.config.clear_pose), self.config.move_speed_m_s, self.config.move_accel_m_s2)
 
     # --- calibration motions ----------------------------------------------------------
@@ -258,8 +296,7 @@ class URArm(ConnectedInWith):
 
     def pull(self, command: PullCommand) -> PullResult:
         c = self.config
-        if command.press_force_n > c.hard_force_limit_n:
-            raise SafetyError(f"press force {command.press_force_n} N is above the hard limit {c.hard_force_limit_n} N")
+        check_press_force(command.press_force_n, c.hard_force_limit_n)
         points = self.plan_pull(command)  # refuses before any motion
         self._raise_if_stopped("before a pull")
         times: list[float] = []
@@ -284,7 +321,10 @@ class URArm(ConnectedInWith):
             limits = [0.05, 0.05, 0.05, 0.5, 0.5, 0.5]
             velocity = [float(unit[0] * c.slide_speed_m_s), float(unit[1] * c.slide_speed_m_s), 0.0, 0.0, 0.0, 0.0]
             t_begin = time.perf_counter()
-            while True:
+            # Bounded in time and in control periods: a tip held back by cloth never slides on forever.
+            max_time_s = length / c.slide_speed_m_s * c.slide_time_factor + c.slide_time_margin_s
+            max_periods = int(np.ceil(max_time_s / c.period_s))
+            for _ in range(max_periods + 1):
                 t_period = self.control.initPeriod()
                 self.control.forceMode([0.0] * 6, selection, wrench, 2, limits)
                 self.control.speedL(velocity, c.slide_accel_m_s2, c.period_s)
@@ -298,7 +338,7 @@ class URArm(ConnectedInWith):
                 if state is not None:
                     raise ArmError(f"the robot went into {state} during the slide; the pull was aborted")
                 if np.linalg.norm(force[:3]) > c.hard_force_limit_n:
-                    raise SafetyError(
+                    raise ForceLimitError(
                         f"measured force {np.linalg.norm(force[:3]):.1f} N exceeded the hard limit {c.hard_force_limit_n:.1f} N; "
                         "the slide was aborted and the tip lifted"
                     )
@@ -307,13 +347,18 @@ class URArm(ConnectedInWith):
                 slid = float(np.dot(pose[:2] - start_xy, unit))
                 if slid >= length:
                     break
+                if time.perf_counter() - t_begin > max_time_s:
+                    raise SafetyError(f"the slide took over {max_time_s:.1f} s for {length:.3f} m (slid {slid:.3f} m); "
+                                      "aborted and the tip lifted")
                 self.control.waitPeriod(t_period)
-            self.control.speedStop(c.slide_accel_m_s2)
+            else:
+                raise SafetyError(f"the slide did not finish in {max_periods} control periods (slid {slid:.3f} of "
+                                  f"{length:.3f} m); aborted and the tip lifted")
             self.control.forceModeStop()
             lift = self.tcp_pose()[:3, 3] + np.array([0.0, 0.0, c.approach_height_m])
             self._checked(self.control.moveL, self._pose(lift), c.move_speed_m_s, c.move_accel_m_s2)
             self.move_clear()
-        except (ArmError, RuntimeError) as exc:
+        except BaseException as exc:  # Ctrl-C and SystemExit too: the tip must never be left pressing
             self._abort()
             if isinstance(exc, RuntimeError):
                 raise ArmError(f"lost the connection to the UR during the pull ({exc}); check the network, then reconnect") from None
@@ -322,16 +367,23 @@ class URArm(ConnectedInWith):
                           self.last_plan_note)
 
     def _abort(self) -> None:
-        """Stop pressing; lift if the robot can still move. Never raises."""
-        for call in (lambda: self.control.speedStop(self.config.slide_accel_m_s2), self.control.forceModeStop):
+        """The safe state: force mode off first, then stop, then lift straight up from where the tip is.
+
+        Never raises. ``self.safe_state`` says what was reached (force mode off, lifted).
+        """
+        state = {"force_mode_off": False, "lifted": False}
+        for call in (self.control.forceModeStop, lambda: self.control.speedStop(self.config.slide_accel_m_s2)):
             try:
                 call()
+                state["force_mode_off"] = state["force_mode_off"] or call is self.control.forceModeStop
             except Exception:
                 pass
         try:
             if self.stop_state() is None:
                 pose = np.asarray(self.receive.getActualTCPPose())
-                lift = pose[:3] + np.array([0.0, 0.0, self.config.approach_height_m])
-                self.control.moveL(self._pose(lift), self.config.move_speed_m_s, self.config.move_accel_m_s2)
+                lift = pose[:3] + np.array([0.0, 0.0, self.config.approach_height_m])  # the same x, y: straight up
+                state["lifted"] = self.control.moveL(self._pose(lift), self.config.move_speed_m_s,
+                                                     self.config.move_accel_m_s2) is not False
         except Exception:
             pass
+        self.safe_state = state

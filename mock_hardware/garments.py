@@ -198,6 +198,10 @@ def catalogue_outline(category: str, seed: int | None = None, variation: float =
     return validate_outline(polygon, name=name, category=category)
 
 
+# A garment's outline needs a few hundred points at most; more only costs meshing time and memory.
+MAX_OUTLINE_POINTS = 5000
+
+
 def validate_outline(
     polygon_m: np.ndarray,
     name: str = "custom",
@@ -219,6 +223,9 @@ def validate_outline(
         pts = pts[:-1]  # an explicitly closed ring: drop the repeated point
     if len(pts) < 3:
         raise GarmentError(f"outline {name!r}: needs at least 3 distinct points, got {len(pts)}")
+    if len(pts) > MAX_OUTLINE_POINTS:
+        raise GarmentError(f"outline {name!r} has {len(pts)} points; at most {MAX_OUTLINE_POINTS} (the mesh keeps "
+                           "one vertex per few centimetres of outline anyway): simplify it, e.g. with shapely's simplify")
     poly = Polygon(pts)
     if not poly.is_valid:
         raise GarmentError(
@@ -248,6 +255,8 @@ def load_outline_file(path: Path, max_extent_m: tuple[float, float] | None = Non
 
     A bare list of points is accepted too.
     """
+    if Path(path).is_dir():
+        raise GarmentError(f"garment file {path} is a folder; give the JSON file")
     try:
         raw = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -263,7 +272,10 @@ def load_outline_file(path: Path, max_extent_m: tuple[float, float] | None = Non
         )
     try:
         pts = np.asarray(raw["polygon_m"], dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise GarmentError(f"garment file {path}: polygon_m must be a list of [x, y] number pairs") from None
     name = str(raw.get("name", Path(path).stem))
-    return validate_outline(pts, name=name, category="custom", max_extent_m=max_extent_m)
+    try:
+        return validate_outline(pts, name=name, category="custom", max_extent_m=max_extent_m)
+    except GarmentError as exc:
+        raise GarmentError(f"garment file {path}: {exc}") from None

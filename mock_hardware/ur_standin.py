@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -37,6 +37,34 @@ class FaultPlan:
     force_spike_after_periods: int | None = None
     force_spike_n: float = 60.0
     lose_connection_after_calls: int | None = None
+    interrupt_after_periods: int | None = None  # KeyboardInterrupt from inside the slide, as Ctrl-C would
+    # Faults armed when the N-th pull (1-based) presses down: fault name -> N (see FAULTS).
+    at_pull: dict[str, int] = field(default_factory=dict)
+
+
+# What `run-trial --arm ur-sim --inject NAME@N` can do during the N-th pull, and when within it.
+FAULTS = {
+    "protective-stop": "the robot goes into a protective stop 20 control periods into the slide",
+    "force-spike": f"the wrist reads a 60 N spike 10 periods into the slide (over the hard limit)",
+    "disconnect": "the RTDE connection drops 30 calls into the slide (the watchdog stops the script)",
+    "interrupt": "Ctrl-C (KeyboardInterrupt) 15 periods into the slide",
+}
+
+
+def parse_faults(specs: list[str]) -> FaultPlan:
+    """``["protective-stop@3", ...]`` -> a FaultPlan; a bad name or step is refused with the choices."""
+    from drivers.errors import ConfigError
+
+    plan = FaultPlan()
+    for spec in specs:
+        name, _, step = spec.partition("@")
+        if name not in FAULTS or not step.isdigit() or int(step) < 1:
+            raise ConfigError(f"--inject {spec!r}: give NAME@PULL with PULL >= 1 and NAME one of "
+                              + "; ".join(f"{k} ({v})" for k, v in FAULTS.items()))
+        if name in plan.at_pull:
+            raise ConfigError(f"--inject names {name} twice; one pull per fault")
+        plan.at_pull[name] = int(step)
+    return plan
 
 
 def standin_config(**overrides) -> URConfig:
@@ -84,6 +112,7 @@ class SimRTDE:
         self.tcp_offset = [0.0] * 6
         self.watchdog_hz = 0.0
         self.calls = 0
+        self.pulls = 0
         self.slide_periods = 0
         self.spike_steps = 0
         self._filtered = np.zeros(3)
@@ -97,6 +126,18 @@ class SimRTDE:
         self.log: list[str] = []
 
     # --- plumbing ----------------------------------------------------------------------
+    def _arm_faults(self) -> None:
+        """The faults planned for this pull, counted from now."""
+        plan = self.faults.at_pull
+        if plan.get("protective-stop") == self.pulls:
+            self.faults.protective_stop_after_periods = self.slide_periods + 20
+        if plan.get("force-spike") == self.pulls:
+            self.faults.force_spike_after_periods = self.slide_periods + 10
+        if plan.get("disconnect") == self.pulls:
+            self.faults.lose_connection_after_calls = self.calls + 30
+        if plan.get("interrupt") == self.pulls:
+            self.faults.interrupt_after_periods = self.slide_periods + 15
+
     def _call(self, name: str) -> None:
         self.calls += 1
         lose = self.faults.lose_connection_after_calls
@@ -243,6 +284,8 @@ class SimRTDE:
     @_at_standin_step
     def moveUntilContact(self, xd: list[float], direction: list[float] | None = None, acceleration: float = 1.2) -> bool:
         self._call("moveUntilContact")
+        self.pulls += 1
+        self._arm_faults()
         v = self.T_world_base[:3, :3] @ np.asarray(xd[:3], dtype=float)
         floor = self.cell.physics.tip_radius_m - 0.01
         t = 0.0
@@ -289,6 +332,8 @@ class SimRTDE:
         if self.protective_stop or self.emergency_stop:
             return False
         self.slide_periods += 1
+        if self.faults.interrupt_after_periods is not None and self.slide_periods == self.faults.interrupt_after_periods:
+            raise KeyboardInterrupt  # what Ctrl-C raises in the driver's control loop
         if self.faults.protective_stop_after_periods is not None and self.slide_periods > self.faults.protective_stop_after_periods:
             self.protective_stop = True
             self._stop_pressing()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import zipfile
 from pathlib import Path
 
@@ -42,9 +43,14 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
     if not path.exists():
         raise PolicyError(f"checkpoint {path} does not exist; train one with `robot-app train` or pass --checkpoint")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise PolicyError(f"checkpoint {path} is truncated or not a checkpoint ({exc}); copy or train it again") from None
+        # weights_only: a checkpoint is tensors and plain data; unpickling anything else could run its code.
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise PolicyError(f"checkpoint {path} holds more than weights and plain data, or is not a checkpoint "
+                          f"({str(exc).splitlines()[0][:160]}); it was not loaded: use a checkpoint robot-app wrote") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, UnicodeDecodeError, IndexError,
+            KeyError, TypeError, AttributeError) as exc:
+        raise PolicyError(f"checkpoint {path} is truncated or not a checkpoint ({str(exc)[:160]}); copy or train it again") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "model" not in payload:
         raise PolicyError(
             f"checkpoint {path} is not a robot-app action-field checkpoint of format {CHECKPOINT_FORMAT}; "

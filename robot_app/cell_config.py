@@ -55,6 +55,16 @@ class RealCellConfig:
             raise ConfigError(f"cell config {path} lacks {exc}: [calibration] file and [segmentation] background") from None
         return cls(path, dict(data["camera"]), dict(data["arm"]), calibration, background)
 
+    def check_files(self) -> None:
+        """Read and check the calibration and the background now, before any hardware connects."""
+        from calibration.calibration_file import CellCalibration
+        from trials.segmentation import Background
+
+        self.arm_config()
+        self.camera_config()
+        CellCalibration.load(self.calibration_file)
+        Background.load(self.background_file)
+
     def camera_config(self):
         from drivers.realsense import RealSenseConfig
 
@@ -71,6 +81,12 @@ class RealCellConfig:
         if (lo is None) != (hi is None):
             raise ConfigError(f"{self.path}: give both workspace_lo and workspace_hi, or neither")
         if lo is not None:
+            boxes = (lo, hi)
+            if not all(isinstance(b, list) and len(b) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                                    for v in b) for b in boxes) \
+                    or not all(a < b for a, b in zip(lo, hi)):
+                raise ConfigError(f"{self.path} [arm]: workspace_lo and workspace_hi must be [x, y, z] in metres, "
+                                  f"lo below hi on every axis; got {lo!r} and {hi!r}")
             values["workspace"] = Workspace(tuple(lo), tuple(hi))
         for key in ("tcp_offset", "clear_pose"):
             if key in values:

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
-from drivers.errors import RobotAppError
+from drivers.errors import ConfigError, RobotAppError, TrialInterrupted
 
 app = typer.Typer(
     help="Garment smoothing with a single rubber tip (action-field method).",
@@ -45,9 +45,29 @@ GarmentOpt = Annotated[str, typer.Option(help="Catalogue category: tshirt, long_
 GarmentFileOpt = Annotated[
     Optional[Path], typer.Option(help='Your own outline: JSON {"name": ..., "polygon_m": [[x, y], ...]} in metres.')
 ]
-DifficultyOpt = Annotated[str, typer.Option(help="Initial state: hard, easy or flat.")]
+def _difficulty(value: str) -> str:
+    from mock_hardware.crumple import DIFFICULTIES
+
+    if value not in DIFFICULTIES:
+        raise typer.BadParameter(f"{value!r} is not a difficulty; choose one of {', '.join(DIFFICULTIES)}")
+    return value
+
+
+# The mesh of the simulated garment; the cell is tuned at 400 vertices, and memory and time grow fast beyond 2,000.
+VERTEX_RANGE = (30, 2000)
+
+
+def _vertices(value: int) -> int:
+    lo, hi = VERTEX_RANGE
+    if not lo <= value <= hi:
+        raise typer.BadParameter(f"{value} vertices is outside [{lo}, {hi}]: fewer cannot make a garment's shape, more "
+                                 "takes memory and minutes a pull (the cell is tuned at 400)")
+    return value
+
+
+DifficultyOpt = Annotated[str, typer.Option(help="Initial state: hard, easy or flat.", callback=_difficulty)]
 SeedOpt = Annotated[int, typer.Option(help="Seed of the garment's size and its crumpled state.")]
-VerticesOpt = Annotated[int, typer.Option(help="Target vertex count of the garment mesh.")]
+VerticesOpt = Annotated[int, typer.Option(help="Target vertex count of the garment mesh (30 to 2,000).", callback=_vertices)]
 
 
 def _cell(garment: str, garment_file: Path | None, difficulty: str, seed: int, vertices: int, random_appearance: bool):
@@ -619,55 +639,94 @@ def run_trial(
     difficulty: DifficultyOpt = "hard",
     seed: SeedOpt = 0,
     vertices: VerticesOpt = 400,
-    max_actions: Annotated[int, typer.Option(help="Stop after this many actions.")] = 10,
+    max_actions: Annotated[int, typer.Option(help="Stop after this many actions.", min=0, max=1000)] = 10,
     plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
-    plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).")] = 3,
+    plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).", min=0)] = 3,
     repeat_radius_px: Annotated[float, typer.Option(help="Try a pull that gained under --plateau-epsilon again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
     target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
-    press_force: Annotated[float, typer.Option(help="Press force of each pull, newtons.")] = 3.0,
+    press_force: Annotated[Optional[float], typer.Option(help="Press force of each pull, newtons (default: the arm's configured press_force_n; at most its hard limit).")] = None,
     flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>); an existing one is refused without --overwrite.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace the record and recording of a trial already in --out.")] = False,
     dry_run: Annotated[bool, typer.Option(help="Plan and log every action without moving.")] = False,
     random_appearance: Annotated[bool, typer.Option(help="Simulated cell: colours and light from the seed.")] = False,
     backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
+    inject: Annotated[Optional[list[str]], typer.Option(help="With --arm ur-sim: a fault during the N-th pull, NAME@N; NAME is protective-stop, force-spike, disconnect or interrupt. Repeatable.")] = None,
+    reobserve_after_force_limit: Annotated[bool, typer.Option(help="After a force-limit abort, observe again and go on instead of ending the trial.")] = False,
 ) -> None:
     """Run a smoothing trial: capture, segment, decide, pull, until plateau or max actions."""
     from robot_app.trial_setup import SimTrialSetup, default_trial_folder, make_policy, sim_trial_runner
+    from robot_app.trial_safety import check_trial_folder, sigterm_raises
     from trials.runner import TrialConfig
     from trials.stopping import StopRule
 
+    # Everything a user gave is checked here, before a cell is built or hardware connects.
     if flat_area_m2 is not None and not 0.01 <= flat_area_m2 <= 4.0:
         raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
-    stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
-    folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
-    config = TrialConfig(press_force, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
-                         repeat_min_gain=plateau_epsilon)
-    if policy == "auto":
-        from policies.action_field import DEFAULT_CHECKPOINT
-
-        policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
+    if arm not in ("sim", "ur-sim"):
+        raise typer.BadParameter(f"{arm!r} is not an arm of the simulated cell; choose sim or ur-sim", param_hint="--arm")
     if policy == "oracle" and cell != "sim":
         from robot_app.oracle import refuse_on_real_cell
 
         refuse_on_real_cell()
+    real = None
+    if cell != "sim":
+        from robot_app.cell_config import RealCellConfig
+
+        real = RealCellConfig.load(Path("cell.toml") if cell == "real" else Path(cell))
+        real.check_files()  # calibration and background read and checked before anything connects
+    press_force_n = resolve_press_force(press_force, arm, real)
+    stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
+    folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
+    check_trial_folder(folder, overwrite)
+    config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
+                         repeat_min_gain=plateau_epsilon, reobserve_after_force_limit=reobserve_after_force_limit)
+    if policy == "auto":
+        from policies.action_field import DEFAULT_CHECKPOINT
+
+        policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
     chosen = make_policy(policy, seed, checkpoint, backend)
-    if cell == "sim":
-        setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2)
+    if real is None:
+        setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
+                              tuple(inject or ()))
         runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)
         typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
     else:
-        from robot_app.cell_config import RealCellConfig, real_trial_runner
+        from robot_app.cell_config import real_trial_runner
         from robot_app.sim_setup import garment_outline
         from mock_hardware.scene import SimCameraConfig
 
-        cell_file = Path("cell.toml") if cell == "real" else Path(cell)
+        if inject:
+            raise ConfigError("--inject works on the simulated cell's UR stand-in only (--cell sim --arm ur-sim)")
         area = flat_area_m2 if flat_area_m2 is not None else garment_outline(garment, garment_file, None, SimCameraConfig()).area_m2
-        runner = real_trial_runner(RealCellConfig.load(cell_file), chosen, folder, config, area, typer.echo)
-        typer.echo(f"trial on the real cell ({cell_file}): flat area {area:.3f} m^2, policy {policy}")
-    result = runner.run()
+        runner = real_trial_runner(real, chosen, folder, config, area, typer.echo)
+        typer.echo(f"trial on the real cell ({real.path}): flat area {area:.3f} m^2, policy {policy}")
+    with sigterm_raises():
+        result = runner.run()
     typer.echo(f"stopped: {result.stop_reason}")
     typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")
     typer.echo(f"record and recording in {result.folder}")
+
+
+def resolve_press_force(press_force: float | None, arm: str, real) -> float:
+    """The press force a trial uses: the option, else the arm's configuration; checked against its hard limit."""
+    from drivers.ur_arm import check_press_force
+
+    if real is not None:
+        arm_config = real.arm_config()
+        configured, limit = arm_config.press_force_n, arm_config.hard_force_limit_n
+    elif arm == "ur-sim":
+        from mock_hardware.ur_standin import standin_config
+
+        standin = standin_config()
+        configured, limit = standin.press_force_n, standin.hard_force_limit_n
+    else:
+        from mock_hardware.pull import SimPullConfig
+
+        configured, limit = SimPullConfig.press_force_n, SimPullConfig.hard_force_limit_n
+    force = configured if press_force is None else press_force
+    check_press_force(force, limit, "--press-force" if press_force is not None else "the configured press force")
+    return float(force)
 
 
 @app.command("replay")
@@ -685,12 +744,15 @@ def replay(
     folder = trial.parent if trial.suffix == ".rrd" else trial
     if summary:
         rec = read_record(folder)
+        for number, why in rec.skipped:
+            typer.echo(f"skipped line {number} of {folder / 'trial.jsonl'}: {why}", err=True)
         typer.echo(f"trial {rec.start.get('trial_id', '?')}  policy {rec.start.get('policy')}  "
                    f"garment {rec.start.get('garment', '?')}  cell {rec.start.get('cell', '?')}")
         typer.echo(f"{'step':>4}  {'coverage':>8}  {'gain':>7}  {'capture':>8}  {'segment':>8}  {'policy':>8}  {'execute':>9}")
         prev = None
         for s in rec.steps:
-            t = s.get("timings_ms", {})
+            t = {k: (v if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan"))
+                 for k, v in s.get("timings_ms", {}).items()}
             gain = "" if prev is None else f"{s['coverage'] - prev:+.3f}"
             typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}  {t.get('capture', 0):8.1f}  "
                        f"{t.get('segment', 0):8.1f}  {t.get('policy', 0):8.1f}  {t.get('execute', 0):9.1f}")
@@ -700,7 +762,9 @@ def replay(
     rrd = folder / RECORDING_NAME
     if not rrd.exists():
         raise RobotAppError(f"{rrd} does not exist; pass a folder written by `robot-app run-trial`")
-    viewer = shutil.which("rerun")
+    # The viewer sits beside the interpreter in a virtual environment that is not activated.
+    beside = Path(sys.executable).with_name("rerun")
+    viewer = str(beside) if beside.exists() else shutil.which("rerun")
     if viewer is None:
         raise RobotAppError("the Rerun viewer (`rerun`) is not on PATH; it comes with rerun-sdk: activate .venv")
     args = [viewer, str(rrd)] + (["--web-viewer", "--serve-web"] if web else [])
@@ -710,9 +774,15 @@ def replay(
 def main() -> None:
     try:
         app()
+    except TrialInterrupted as exc:
+        typer.echo(f"stopped by {exc}; the arm was sent to its safe state and the record closed", err=True)
+        sys.exit(143)
     except RobotAppError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    except KeyboardInterrupt:
+        typer.echo("interrupted; the arm was sent to its safe state and the record closed", err=True)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

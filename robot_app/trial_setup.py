@@ -51,6 +51,8 @@ class SimTrialSetup:
     arm: str = "sim"  # "sim": the cell's own tip; "ur-sim": the UR driver through the RTDE stand-in
     # The flat area coverage divides by; None: the simulated garment's own.
     flat_area_m2: float | None = None
+    # Faults the ur_rtde stand-in injects ("protective-stop@3", ...; mock_hardware/ur_standin.py FAULTS).
+    inject: tuple[str, ...] = ()
 
 
 def default_trial_folder(root: Path, label: str, seed: int) -> Path:
@@ -73,6 +75,8 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
     background = Background.from_frame(camera.capture_background())
     from robot_app.oracle import OracleRequest
 
+    if setup.inject and setup.arm != "ur-sim":
+        raise ConfigError("--inject needs --arm ur-sim: the faults are those of the UR driver's RTDE stand-in")
     if isinstance(policy, OracleRequest):
         if setup.arm != "sim":
             raise ConfigError("the oracle executes with the simulated cell's own tip; use --arm sim with --policy oracle")
@@ -85,9 +89,11 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
         import numpy as np
 
         from drivers.ur_arm import URArm
-        from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_config, standin_interfaces
+        from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, parse_faults, standin_config, standin_interfaces
 
-        arm = URArm(standin_config(press_force_n=config.press_force_n), standin_interfaces(SimRTDE(cell)))
+        rtde = SimRTDE(cell, parse_faults(list(setup.inject)))
+        arm = URArm(standin_config(press_force_n=config.press_force_n), standin_interfaces(rtde))
+        arm.standin = rtde  # what the test of a fault reads back: force mode, tip height
         T_base_camera = np.linalg.inv(T_WORLD_BASE) @ camera.T_base_camera
     else:
         raise ConfigError(f"unknown arm {setup.arm!r} for the simulated cell; choose sim or ur-sim")

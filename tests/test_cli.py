@@ -94,14 +94,17 @@ def test_flat_area_measured_on_the_simulated_cell_matches_the_garment(tmp_path):
     assert measured == pytest.approx(truth, rel=0.02)
 
 
-def test_bench_policy_reports_time_flops_and_the_machine_rate():
+def test_bench_policy_reports_both_runtimes_flops_and_the_machine_rates():
     result = run_cli("bench", "policy", "--untrained", "--repeats", "2", "--threads", "1")
     assert result.returncode == 0, result.stderr
-    row = next(line for line in result.stdout.splitlines() if line.startswith("action_field"))
-    median_ms, flops, rate, peak = (float(row.split()[i]) for i in (2, 4, 5, 6))
-    assert "spatial action map / action_field decision time" in result.stdout
-    assert "spatial action map / af_single decision time" in result.stdout
-    assert median_ms > 0 and 0.5 < flops < 10 and 0 < rate < peak
+    rows = {tuple(line.split()[:2]): line.split() for line in result.stdout.splitlines()
+            if line.split()[:1] in (["action_field"], ["af_single"], ["spatial_map"])}
+    assert {("action_field", "torch"), ("action_field", "openvino"), ("af_single", "openvino")} <= set(rows)
+    for (name, backend), row in rows.items():
+        decision_ms, network_ms, flops, rate, of_bf16 = (float(row[i]) for i in (4, 6, 7, 8, 11))
+        assert decision_ms > 0 and network_ms > 0 and rate > 0
+        assert of_bf16 < 1.0  # nothing beats the machine's bf16 matmul rate
     # The default runs the image and its three mirrors in one batch: four times the one-image FLOPs.
-    single = next(line for line in result.stdout.splitlines() if line.startswith("af_single"))
-    assert float(single.split()[4]) == pytest.approx(flops / 4, rel=0.01)
+    assert float(rows[("af_single", "torch")][7]) == pytest.approx(float(rows[("action_field", "torch")][7]) / 4, rel=0.01)
+    assert "spatial action map / action_field on openvino" in result.stdout
+    assert "action_field: torch / openvino" in result.stdout

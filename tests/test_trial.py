@@ -80,7 +80,8 @@ def test_interrupted_trial_keeps_the_finished_steps(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         runner.run()
     record = read_record(tmp_path / "t")
-    assert record.interrupted and record.stop_reason == "interrupted"
+    assert record.interrupted and record.stop_reason == "interrupted: Ctrl-C (SIGINT)"
+    assert record.end["cleared"]  # the arm went to its clear pose on the way out
     assert [s["step"] for s in record.steps] == [0, 1]
     assert rrd_rows(tmp_path / "t" / "trial.rrd")["/camera/rgb"] == 2
 

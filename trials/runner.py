@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.table_mapping import TableMapper
-from drivers.errors import CalibrationError, PolicyError, RobotAppError, SafetyError
+from drivers.errors import CalibrationError, ForceLimitError, PolicyError, RobotAppError, SafetyError, TrialInterrupted
 from drivers.protocols import Arm, Camera
 from drivers.types import Frame, PullAction, PullCommand
 from policies.base import Policy, PolicyDecision
@@ -44,6 +44,8 @@ class TrialConfig:
     # started within 40 px of the one before). 0 turns the rule off.
     repeat_radius_px: float = 32.0
     repeat_min_gain: float = 0.01
+    # After a force-limit abort: False ends the trial; True observes again and goes on from the new image.
+    reobserve_after_force_limit: bool = False
 
 
 @dataclass
@@ -138,6 +140,8 @@ class TrialRunner:
                 return action, command, None
             try:
                 result = self.arm.pull(command)
+            except ForceLimitError:
+                raise  # something was hit: never press again from the image taken before it
             except SafetyError as exc:
                 self._refuse(step, action, str(exc))
                 continue
@@ -174,7 +178,15 @@ class TrialRunner:
                 policy_ms = (time.perf_counter() - t0) * 1e3
                 log.decision(step, decision.field, seg.mask, decision.candidates[:5], None)
                 t1 = time.perf_counter()
-                executed = self._execute(decision, seg.mask, step, log)
+                try:
+                    executed = self._execute(decision, seg.mask, step, log)
+                except ForceLimitError as exc:
+                    if not self.config.reobserve_after_force_limit:
+                        raise
+                    self._record.write("force_limit", step=step, text=str(exc))
+                    self._log.note(step, f"force limit: {exc}; observing again")
+                    frame, seg, cov, t = self._observe()
+                    continue
                 if executed is None:
                     reason = "no executable action: every candidate was refused"
                     break
@@ -199,18 +211,54 @@ class TrialRunner:
         except SegmentationError as exc:
             stop_reason = f"segmentation error: {exc}"
             raise
+        except ForceLimitError as exc:
+            stop_reason = f"force limit: {exc}"
+            raise
+        except TrialInterrupted as exc:
+            stop_reason = f"interrupted: {exc}"
+            raise
         except RobotAppError as exc:  # a driver fault: the record says which
             stop_reason = f"error: {exc}"
             raise
+        except KeyboardInterrupt:
+            stop_reason = "interrupted: Ctrl-C (SIGINT)"
+            raise
+        except BaseException as exc:  # SystemExit, or a bug: the arm still goes to its safe state
+            stop_reason = f"aborted: {type(exc).__name__}: {exc}"
+            raise
         finally:
-            try:
-                self.arm.move_clear()
-            finally:
-                record.write("end", stop_reason=stop_reason, actions=actions, coverages=coverages, time=time.time())
-                record.close()
-                log.note(actions, f"stopped: {stop_reason}")
-                log.close()
+            safe = self._safe_state(record)
+            record.write("end", stop_reason=stop_reason, actions=actions, coverages=coverages, time=time.time(), **safe)
+            record.close()
+            log.note(actions, f"stopped: {stop_reason}")
+            log.close()
         return TrialResult(self.folder, coverages, stop_reason, actions, timings)
+
+    def _safe_state(self, record: TrialRecordWriter) -> dict:
+        """Clear pose (force mode off and straight up first, in the driver), then disconnect.
+
+        Never raises: a failure here is recorded, and the error that ended the
+        trial (a protective stop, say) is the one the user sees.
+        """
+        out: dict = {"cleared": False}
+        try:
+            self.arm.move_clear()
+            out["cleared"] = True
+        except BaseException as exc:  # noqa: BLE001 - recorded, the original error propagates
+            out["clear_error"] = f"{type(exc).__name__}: {exc}"
+        try:
+            out["tcp_z_m"] = float(self.arm.tcp_pose()[2, 3])
+        except BaseException:  # noqa: BLE001 - a lost connection has no pose to give
+            pass
+        for device in (self.arm, self.camera):
+            try:
+                device.disconnect()
+            except BaseException as exc:  # noqa: BLE001
+                out.setdefault("disconnect_errors", []).append(f"{type(exc).__name__}: {exc}")
+        safe_state = getattr(self.arm, "safe_state", None)
+        if safe_state is not None:
+            out["abort"] = safe_state
+        return out
 
     def _log_observation(self, record, log, step, frame, seg, cov, timings, action, executed) -> None:
         log.observation(step, frame, seg.mask, cov, timings)
