@@ -372,12 +372,15 @@ class URArm(ConnectedInWith):
         Never raises. ``self.safe_state`` says what was reached (force mode off, lifted).
         """
         state = {"force_mode_off": False, "lifted": False}
-        for call in (self.control.forceModeStop, lambda: self.control.speedStop(self.config.slide_accel_m_s2)):
-            try:
-                call()
-                state["force_mode_off"] = state["force_mode_off"] or call is self.control.forceModeStop
-            except Exception:
-                pass
+        try:
+            self.control.forceModeStop()
+            state["force_mode_off"] = True
+        except Exception:
+            pass  # a lost connection: the RTDE watchdog ends force mode on the robot
+        try:
+            self.control.speedStop(self.config.slide_accel_m_s2)
+        except Exception:
+            pass
         try:
             if self.stop_state() is None:
                 pose = np.asarray(self.receive.getActualTCPPose())
