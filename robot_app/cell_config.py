@@ -44,15 +44,28 @@ class RealCellConfig:
             raise ConfigError(f"cell config {path} not found; write one (see `robot-app run-trial --help`)") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"cell config {path} is not valid TOML: {exc}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"cell config {path} is not text (UTF-8 TOML)") from None
+        except OSError as exc:
+            raise ConfigError(f"cell config {path} could not be read ({exc.strerror})") from None
         for section in ("camera", "arm", "calibration", "segmentation"):
             if section not in data:
                 raise ConfigError(f"cell config {path} has no [{section}] section")
+            if not isinstance(data[section], dict):
+                raise ConfigError(f"cell config {path}: {section} must be a [{section}] section, not a value")
+        unknown = sorted(set(data) - {"camera", "arm", "calibration", "segmentation"})
+        if unknown:
+            raise ConfigError(f"cell config {path}: unknown sections {', '.join(unknown)}; known: camera, arm, "
+                              "calibration, segmentation")
         base = path.parent
         try:
             calibration = base / data["calibration"]["file"]
             background = base / data["segmentation"]["background"]
         except KeyError as exc:
             raise ConfigError(f"cell config {path} lacks {exc}: [calibration] file and [segmentation] background") from None
+        except TypeError:
+            raise ConfigError(f"cell config {path}: [calibration] file and [segmentation] background must be paths "
+                              "(strings)") from None
         return cls(path, dict(data["camera"]), dict(data["arm"]), calibration, background)
 
     def check_files(self) -> None:
