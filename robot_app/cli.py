@@ -734,9 +734,9 @@ def replay(
     trial: Annotated[Path, typer.Argument(help="A trial folder (or its trial.rrd).")],
     summary: Annotated[bool, typer.Option(help="Print the per-step table instead of opening the viewer.")] = False,
     web: Annotated[bool, typer.Option(help="Serve the web viewer (for headless machines).")] = False,
+    repair: Annotated[bool, typer.Option(help="Only make a recording cut short by a kill whole again (no viewer).")] = False,
 ) -> None:
-    """Open a logged trial in the Rerun viewer, or print its summary."""
-    import shutil
+    """Open a logged trial in the Rerun viewer, or print its summary (a recording cut short by a kill is repaired first)."""
     import subprocess
 
     from trials.record import RECORDING_NAME, read_record
@@ -762,12 +762,16 @@ def replay(
     rrd = folder / RECORDING_NAME
     if not rrd.exists():
         raise RobotAppError(f"{rrd} does not exist; pass a folder written by `robot-app run-trial`")
-    # The viewer sits beside the interpreter in a virtual environment that is not activated.
-    beside = Path(sys.executable).with_name("rerun")
-    viewer = str(beside) if beside.exists() else shutil.which("rerun")
-    if viewer is None:
-        raise RobotAppError("the Rerun viewer (`rerun`) is not on PATH; it comes with rerun-sdk: activate .venv")
-    args = [viewer, str(rrd)] + (["--web-viewer", "--serve-web"] if web else [])
+    from trials.recording_repair import repair_recording, rerun_executable
+
+    kept = repair_recording(rrd)
+    if kept is not None:
+        typer.echo(f"{rrd} had no footer (the trial was killed): rewrote it from the chunks it holds; "
+                   f"the original is {kept}", err=True)
+    if repair:
+        typer.echo(f"{rrd} is complete" if kept is None else f"repaired {rrd}")
+        return
+    args = [rerun_executable(), str(rrd)] + (["--web-viewer", "--serve-web"] if web else [])
     raise typer.Exit(subprocess.call(args))
 
 

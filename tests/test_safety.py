@@ -240,3 +240,26 @@ def test_replay_reads_every_valid_line_of_a_damaged_record_and_names_the_rest(tm
     assert result.returncode == 0, result.stderr
     assert "skipped line 3" in result.stderr and "skipped line 4" in result.stderr
     assert "0.620" in result.stdout and "+0.120" in result.stdout
+
+
+def test_a_recording_cut_short_by_sigkill_is_repaired_with_every_finished_step(tmp_path):
+    from tests.test_trial import rrd_rows
+    from trials.recording_repair import recording_is_complete
+
+    out = tmp_path / "t"
+    proc = subprocess.Popen([sys.executable, "-m", "robot_app.cli", "run-trial", "--policy", "heuristic", "--seed", "4",
+                             "--plateau-actions", "0", "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "MUJOCO_GL": "egl"})
+    deadline = time.time() + 240
+    while time.time() < deadline and (not (out / "trial.jsonl").exists()
+                                      or (out / "trial.jsonl").read_text().count('"kind": "step"') < 3):
+        time.sleep(0.2)
+    proc.kill()
+    proc.wait()
+    steps = len(read_record(out).steps)
+    assert steps >= 3 and not recording_is_complete(out / "trial.rrd")
+    result = run_cli("replay", str(out), "--repair")
+    assert result.returncode == 0, result.stderr
+    assert "had no footer" in result.stderr and (out / "trial.incomplete.rrd").exists()
+    assert recording_is_complete(out / "trial.rrd")
+    assert rrd_rows(out / "trial.rrd")["/camera/rgb"] >= steps  # every step the record finished is in the recording
