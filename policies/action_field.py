@@ -49,6 +49,8 @@ class ActionFieldPolicy:
         # torch, or OpenVINO (bf16 on AMX) converted from this folded copy (policies/inference.py).
         self.runner = make_runner(self.net, backend, checkpoint, threads, precision)
         self.backend = self.runner.backend
+        if self.backend == "openvino":  # compile now, not in the first decision of a trial
+            self.runner(np.zeros((self.views, 3, self.spec.height, self.spec.width), np.uint8))
 
     @property
     def views(self) -> int:
