@@ -13,11 +13,11 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import mujoco
 import numpy as np
 
-from calibration.board import BoardSpec
 from drivers.errors import CameraError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.protocols import ConnectedInWith
@@ -46,9 +46,18 @@ def _T(R: np.ndarray, t) -> np.ndarray:
 DEFAULT_T_TCP_BOARD = _T(_rot("x", np.pi) @ _rot("z", np.radians(12)) @ _rot("x", np.radians(3)), [0.01, -0.005, 0.06])
 
 
+class PrintedBoard(Protocol):
+    """What the scene needs of a calibration board (calibration.board.BoardSpec): its size and its print."""
+
+    @property
+    def size_m(self) -> tuple[float, float]: ...
+
+    def image(self, px_per_mm: float, margin_mm: float) -> np.ndarray: ...
+
+
 @dataclass(frozen=True)
 class CalibrationSceneConfig:
-    board: BoardSpec = BoardSpec()
+    board: PrintedBoard
     board_margin_mm: float = 10.0
     camera: SimCameraConfig = SimCameraConfig()
     # Tilt of the camera about the image x axis, to calibrate a camera that does not look straight down.
@@ -108,7 +117,7 @@ def build_calibration_xml(config: CalibrationSceneConfig, texture_png: Path) -> 
 class SimCalibrationCell:
     """Scene, board pose and renderer of the calibration cell."""
 
-    def __init__(self, config: CalibrationSceneConfig = CalibrationSceneConfig()) -> None:
+    def __init__(self, config: CalibrationSceneConfig) -> None:
         from PIL import Image
 
         self.config = config

@@ -122,8 +122,6 @@ class CellPhysics:
 # unphysically run again at finer steps, refine.py). Stores and evaluation
 # folders record it.
 CELL_VERSION = 3
-# What a store or evaluation folder that records no cell was made on.
-UNRECORDED_CELL_VERSION = 1
 
 # Flat, non-adjacent elements must lie this many collision thicknesses apart.
 FLAT_CONTACT_SPARE = 1.2

@@ -27,9 +27,10 @@ from policies.base import ActionField, PolicyDecision, top_k_in_mask
 from policies.checkpoint import load_checkpoint
 from policies.geometry import PolicyImageSpec
 from policies.inference import make_runner
+from policies.registry import policy_kind
 from policies.network import ActionFieldNet, fold_batch_norm
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "action_field.pt"
+DEFAULT_CHECKPOINT = policy_kind("action_field").default_checkpoint
 
 
 class ActionFieldPolicy:

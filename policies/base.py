@@ -9,9 +9,6 @@ import numpy as np
 
 from drivers.types import Frame, PullAction
 
-# The action field's two inference modes, by policy name: averaged over the
-# image's mirrors (the default), and the plain one-image pass.
-ACTION_FIELD_POLICIES = ("action_field", "action_field_single")
 
 
 @dataclass(frozen=True)

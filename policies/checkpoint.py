@@ -9,16 +9,13 @@ from pathlib import Path
 import torch
 
 from drivers.errors import PolicyError
-from policies.network import ActionFieldNet, NetworkConfig
+from policies.network import NetworkConfig
+from policies.registry import NETWORKS, network_class, network_kind_of
 
 CHECKPOINT_FORMAT = 1
 
 
-KINDS = ("action_field", "spatial_action_map")
-
-
-def _kind_of(net) -> str:
-    return "action_field" if isinstance(net, ActionFieldNet) else "spatial_action_map"
+KINDS = tuple(NETWORKS)
 
 
 def save_checkpoint(path: Path, net, extra: dict | None = None, half: bool = False, optimizer=None) -> None:
@@ -26,7 +23,7 @@ def save_checkpoint(path: Path, net, extra: dict | None = None, half: bool = Fal
     state = net.state_dict()
     if half:
         state = {k: (v.half() if v.is_floating_point() else v) for k, v in state.items()}
-    payload = {"format": CHECKPOINT_FORMAT, "kind": _kind_of(net), "network": net.config.to_dict(), "model": state,
+    payload = {"format": CHECKPOINT_FORMAT, "kind": network_kind_of(net), "network": net.config.to_dict(), "model": state,
                "extra": extra or {}}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
@@ -60,12 +57,7 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
     if kind is not None and found != kind:
         raise PolicyError(f"checkpoint {path} holds a {found} network, not a {kind} one; pass the right --checkpoint")
     try:
-        if found == "spatial_action_map":
-            from policies.spatial_action_map import SpatialActionMapNet
-
-            net = SpatialActionMapNet(NetworkConfig.from_dict(payload["network"]))
-        else:
-            net = ActionFieldNet(NetworkConfig.from_dict(payload["network"]))
+        net = network_class(found)(NetworkConfig.from_dict(payload["network"]))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()})
     except (TypeError, RuntimeError, KeyError) as exc:
         raise PolicyError(f"checkpoint {path} does not match this network ({str(exc)[:200]}); retrain it") from None

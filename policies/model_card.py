@@ -11,7 +11,7 @@ import json
 import shutil
 from pathlib import Path
 
-from mock_hardware.physics import UNRECORDED_CELL_VERSION
+from policies.store import UNRECORDED_CELL_VERSION
 
 # What `robot-app train` leaves beside its checkpoint that a reader of the card wants to see.
 TRAINING_FIGURES = ("labels.png", "loss_curves.png", "loss_curves.csv", "val_maps.png")

@@ -26,10 +26,11 @@ from drivers.errors import PolicyError
 from drivers.types import Frame, PullAction
 from policies.base import PolicyDecision, top_k_in_mask
 from policies.geometry import PolicyImageSpec
+from policies.registry import policy_kind
 from policies.network import IMAGENET_MEAN, IMAGENET_STD, NetworkConfig, ProgressiveDecoder, ResNet18Encoder
 
 
-DEFAULT_SAM_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "spatial_action_map.pt"
+DEFAULT_SAM_CHECKPOINT = policy_kind("spatial_action_map").default_checkpoint
 
 
 @dataclass(frozen=True)

@@ -34,8 +34,9 @@ import numpy as np
 import zarr
 
 from drivers.errors import ConfigError
-from mock_hardware.physics import UNRECORDED_CELL_VERSION
 
+# The simulated cell that made data written before files recorded it (mock_hardware/physics.py CELL_VERSION).
+UNRECORDED_CELL_VERSION = 1
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 DIFFICULTY_CODES = ("hard", "easy", "flat")

@@ -10,8 +10,15 @@ import cv2
 import numpy as np
 
 from calibration.table_mapping import table_to_pixel
+from typing import Protocol
+
 from drivers.types import CameraIntrinsics
-from mock_hardware.garments import GarmentOutline
+
+
+class GarmentOutline(Protocol):
+    """What a target needs of a garment: its flat outline in metres, in the garment's frame."""
+
+    polygon_m: np.ndarray
 
 
 def target_outline_table(outline: GarmentOutline) -> np.ndarray:

@@ -26,6 +26,7 @@ from policies.losses import LossWeights, action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
+from policies.registry import network_class
 from policies.store import DataStore
 
 
@@ -323,9 +324,7 @@ def train(
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         progress(f"resuming from {last} after epoch {start_epoch}")
     else:
-        if config.model not in ("action_field", "spatial_action_map"):
-            raise ConfigError(f"unknown model {config.model!r}; use action_field or spatial_action_map")
-        kind = ActionFieldNet if config.model == "action_field" else SpatialActionMapNet
+        kind = network_class(config.model)  # refuses an unknown model
         if init_from is not None:
             if config.network:
                 raise ConfigError(f"--init-from {init_from} brings its own network; drop the config's [network] section")

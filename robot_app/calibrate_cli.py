@@ -141,6 +141,7 @@ def verify_cmd(
     sim_camera_tilt_deg: Annotated[float, typer.Option(help="Simulated cell: the camera tilt it was calibrated with.")] = 0.0,
 ) -> None:
     """Move the tip above chosen pixels and report how far it is from where the pixel is."""
+    from calibration.board import BoardSpec
     from calibration.calibration_file import CellCalibration
     from calibration.verify import grid_pixels, parse_pixels, verify_sim
 
@@ -148,7 +149,7 @@ def verify_cmd(
         from mock_hardware.calibration_cell import CalibrationSceneConfig, SimBoardArm, SimCalibrationCell
 
         cal = CellCalibration.load(calibration, camera_serial="sim", robot_identity="sim")
-        sim = SimCalibrationCell(CalibrationSceneConfig(camera_tilt_deg=sim_camera_tilt_deg))
+        sim = SimCalibrationCell(CalibrationSceneConfig(board=BoardSpec(), camera_tilt_deg=sim_camera_tilt_deg))
         points = parse_pixels(pixels) if pixels else grid_pixels(cal.intrinsics)
         report = verify_sim(cal, sim, SimBoardArm(sim), points, hover_mm / 1000.0)
         sim.close()

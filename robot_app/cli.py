@@ -181,7 +181,7 @@ def data_generate(
     from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
-    from policies.datagen import GenerationConfig, generate
+    from robot_app.datagen import GenerationConfig, generate
 
     cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
     unknown = [c for c in cats if c not in CATEGORIES]

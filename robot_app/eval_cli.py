@@ -40,10 +40,10 @@ def eval_cmd(
     from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
-    from policies.base import ACTION_FIELD_POLICIES
+    from policies.registry import learned
     from policies.inference import resolve_backend
     from robot_app.trial_setup import POLICIES, make_policy
-    from trials.evaluation import EvalConfig, checkpoint_path, evaluate, markdown_table, summarize, write_reports
+    from robot_app.evaluation import EvalConfig, checkpoint_path, evaluate, markdown_table, summarize, write_reports
 
     config = EvalConfig(
         policies=_names(policies, POLICIES, "policy"),
@@ -55,9 +55,8 @@ def eval_cmd(
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
         backend=resolve_backend(backend),
     )
-    for name in (*ACTION_FIELD_POLICIES, "spatial_action_map"):
-        if name in config.policies:
-            make_policy(name, 0, checkpoint_path(name, config), config.backend)  # a missing checkpoint fails here, before any scene runs
+    for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
+        make_policy(name, 0, checkpoint_path(name, config), config.backend)
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:

@@ -244,7 +244,7 @@ def generate_expert(out: Path, seeds: Iterable[int], config: ExpertDataConfig, w
                     progress: Callable[[int, int, float], None] | None = None,
                     ray_address: str | None = None) -> DataStore:
     """Generate ``seeds`` into ``out``, skipping those already there; progress(seeds done, pulls, seconds)."""
-    from policies.datagen import check_same_generation, ray_results
+    from robot_app.datagen import check_same_generation, ray_results
 
     seeds = list(seeds)
     check_split(seeds, "train")

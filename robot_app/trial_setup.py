@@ -8,36 +8,21 @@ from pathlib import Path
 
 from calibration.table_mapping import TableMapper
 from drivers.errors import ConfigError
-from policies.base import ACTION_FIELD_POLICIES, Policy
+from policies.base import Policy
+from policies.registry import make_policy as registry_make_policy, policy_kind, policy_names
 from trials.runner import TrialConfig, TrialRunner
 from trials.segmentation import Background, segment
 
-# policies/action_field.py says why the action field has two modes.
-POLICIES = ("heuristic", "random", *ACTION_FIELD_POLICIES, "spatial_action_map", "oracle")
+POLICIES = policy_names()
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch") -> Policy:
-    """A policy by name; ``backend`` runs the learned ones (torch, openvino, or auto: OpenVINO when installed)."""
-    from policies.heuristic import HeuristicPolicy, RandomPolicy
-
-    if name == "heuristic":
-        return HeuristicPolicy()
-    if name == "random":
-        return RandomPolicy(seed)
-    if name in ACTION_FIELD_POLICIES:
-        from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
-
-        return ActionFieldPolicy.from_checkpoint(checkpoint or DEFAULT_CHECKPOINT, mirror_average=name == "action_field",
-                                                 backend=backend)
-    if name == "spatial_action_map":
-        from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT, load_sam_checkpoint
-
-        return load_sam_checkpoint(checkpoint or DEFAULT_SAM_CHECKPOINT, backend)
-    if name == "oracle":
+    """A policy by name (policies/registry.py); the oracle waits for a simulated cell (runner_on_cell binds it)."""
+    if policy_kind(name).simulated_only:
         from robot_app.oracle import OracleConfig, OracleRequest
 
         return OracleRequest(OracleConfig(seed=seed), str(checkpoint) if checkpoint else None)
-    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(POLICIES)}")
+    return registry_make_policy(name, seed, checkpoint, backend)
 
 
 @dataclass

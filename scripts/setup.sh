@@ -25,5 +25,6 @@ PY=${PYTHON:-python3}
 .venv/bin/pip install -q --upgrade pip
 # torch first, pinned: a bare torch requirement would pull a multi-GB CUDA build.
 .venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/pip install -q torch==2.13.0
-.venv/bin/pip install -q -e .
+# The test extra for `make test`; the cluster extra (Ray) because a test runs generation on a local Ray.
+.venv/bin/pip install -q -e ".[test,cluster]"
 touch .venv/.installed

@@ -31,7 +31,7 @@ def _pose_error(T_a, T_b):
 
 @pytest.fixture(scope="module")
 def tilted_cell():
-    cell = SimCalibrationCell(CalibrationSceneConfig(camera_tilt_deg=4.0))
+    cell = SimCalibrationCell(CalibrationSceneConfig(board=BoardSpec(), camera_tilt_deg=4.0))
     yield cell
     cell.close()
 

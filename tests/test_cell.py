@@ -89,8 +89,3 @@ def test_no_vertex_sinks_far_into_the_table(hard_tshirt_snapshots):
         cell.restore(snap)
         assert cell.vertices[:, 2].min() > -0.01
 
-
-def test_the_parallel_ceiling_of_two_processes_is_at_most_two():
-    from mock_hardware.benchmark import parallel_ceiling
-
-    assert 0.5 < parallel_ceiling(2, steps=200, repeats=1) < 2.4  # two at once never beat twice one

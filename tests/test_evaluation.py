@@ -7,7 +7,7 @@ import pytest
 
 from drivers.errors import ConfigError
 from mock_hardware.physics import CELL_VERSION
-from trials.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, read_results, summarize, write_reports
+from robot_app.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, read_results, summarize, write_reports
 
 
 def test_policies_share_each_scene_and_a_rerun_resumes(tmp_path):
@@ -59,7 +59,7 @@ def test_an_unreadable_results_line_is_skipped(tmp_path):
 
 
 def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
-    from trials.evaluation import check_resumable
+    from robot_app.evaluation import check_resumable
 
     config = EvalConfig(policies=("action_field", "heuristic"), max_actions=10)
     (tmp_path / RESULTS_NAME).write_text(json.dumps(
@@ -86,7 +86,7 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
 
 
 def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_path):
-    from trials.evaluation import check_resumable, set_aside, stale_policies, trial_folder
+    from robot_app.evaluation import check_resumable, set_aside, stale_policies, trial_folder
 
     rows = [{"policy": p, "category": "tshirt", "difficulty": "hard", "seed": s, "coverages": [0.4, 0.5]}
             for p in ("action_field", "heuristic") for s in (1, 2)]
@@ -119,7 +119,7 @@ def test_eval_writes_the_weights_it_used(tmp_path):
 
 
 def test_paper_tables_put_each_cell_where_the_paper_has_it():
-    from trials.evaluation import paper_tables
+    from robot_app.evaluation import paper_tables
 
     rows = []
     for seed, cov in ((1, 0.6), (2, 0.8)):

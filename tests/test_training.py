@@ -14,7 +14,7 @@ from mock_hardware.physics import CELL_VERSION
 from policies.action_field import ActionFieldPolicy
 from policies.augment import rotate
 from policies.checkpoint import load_checkpoint
-from policies.datagen import GenerationConfig, generate
+from robot_app.datagen import GenerationConfig, generate
 from policies.spatial_action_map import SpatialActionMapPolicy, load_sam_checkpoint
 from policies.store import DataStore, SceneRecord
 from policies.train import PruneConfig, TrainConfig, TrainingData, prune_indices, train
@@ -77,7 +77,7 @@ def test_held_out_scenes_stay_held_out_when_the_store_grows(tmp_path):
 
 
 def test_outward_pulls_aim_near_outward_and_the_default_stays_uniform():
-    from policies.datagen import pull_direction
+    from robot_app.datagen import pull_direction
 
     outward = np.array([0.0, -10.0])  # straight up in the image
     biased = GenerationConfig(outward_fraction=1.0, outward_spread_deg=30.0)
@@ -95,7 +95,7 @@ def test_outward_pulls_aim_near_outward_and_the_default_stays_uniform():
 
 
 def test_a_store_from_before_the_outward_option_resumes_as_uniform():
-    from policies.datagen import check_same_generation, store_attrs
+    from robot_app.datagen import check_same_generation, store_attrs
 
     old = store_attrs(GenerationConfig())
     for key in ("outward_fraction", "outward_spread_deg"):
@@ -106,7 +106,7 @@ def test_a_store_from_before_the_outward_option_resumes_as_uniform():
 
 
 def test_a_store_made_on_the_first_cell_is_not_resumed_on_this_one():
-    from policies.datagen import check_same_generation, store_attrs
+    from robot_app.datagen import check_same_generation, store_attrs
 
     old = store_attrs(GenerationConfig())
     del old["cell"]  # stores from before Dec 15 have no cell section: cell version 1

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mock_hardware.physics import CELL_VERSION, UNRECORDED_CELL_VERSION
+from mock_hardware.physics import CELL_VERSION
+from policies.store import UNRECORDED_CELL_VERSION
 from policies.splits import EVAL_SEED_START, check_split
 
 RESULTS_NAME = "results.jsonl"
@@ -82,16 +83,13 @@ _BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERS
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
     """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
-    from policies.base import ACTION_FIELD_POLICIES
+    from policies.registry import policy_kind
 
-    if name in ACTION_FIELD_POLICIES:
-        from policies.action_field import DEFAULT_CHECKPOINT
-
-        return Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT
-    if name == "spatial_action_map":
-        from policies.spatial_action_map import DEFAULT_SAM_CHECKPOINT
-
-        return Path(config.sam_checkpoint) if config.sam_checkpoint else DEFAULT_SAM_CHECKPOINT
+    kind = policy_kind(name)
+    if kind.network == "action_field":
+        return Path(config.checkpoint) if config.checkpoint else kind.default_checkpoint
+    if kind.network == "spatial_action_map":
+        return Path(config.sam_checkpoint) if config.sam_checkpoint else kind.default_checkpoint
     return None
 
 

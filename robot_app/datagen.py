@@ -24,7 +24,7 @@ from drivers.errors import ConfigError
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import CATEGORIES, catalogue_outline
-from mock_hardware.physics import UNRECORDED_CELL_VERSION
+from policies.store import UNRECORDED_CELL_VERSION
 from mock_hardware.pull import sim_pull
 from mock_hardware.render import CellRenderer
 from mock_hardware.scene import Appearance, SimCameraConfig

@@ -1,0 +1,95 @@
+"""The one list of policy kinds: what each is called, which network and checkpoint it loads, how it is built.
+
+The CLI, evaluation, checkpoints and training all read it; adding a policy
+means adding a row here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from drivers.errors import ConfigError
+
+CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+
+
+@dataclass(frozen=True)
+class PolicyKind:
+    name: str
+    network: str | None  # the checkpoint kind it loads (a key of NETWORKS), None for the baselines without one
+    help: str
+    simulated_only: bool = False  # needs the simulator's privileged access (composed in robot_app/)
+
+    @property
+    def default_checkpoint(self) -> Path | None:
+        return None if self.network is None else CHECKPOINTS / f"{self.network}.pt"
+
+
+POLICY_KINDS: tuple[PolicyKind, ...] = (
+    PolicyKind("action_field", "action_field", "the action field, averaged over the image's mirrors (the default)"),
+    PolicyKind("action_field_single", "action_field", "the action field's plain one-image pass (the paper's)"),
+    PolicyKind("spatial_action_map", "spatial_action_map", "the baseline: a stack of rotated and scaled copies"),
+    PolicyKind("heuristic", None, "pull the outline outwards where it is most drawn in"),
+    PolicyKind("random", None, "a random garment pixel, direction and length"),
+    PolicyKind("oracle", "action_field", "best of 16 pulls tried on the simulator (simulated cell only)",
+               simulated_only=True),
+)
+# Network kinds a checkpoint can hold, and the module and class that build them.
+NETWORKS = {"action_field": ("policies.network", "ActionFieldNet"),
+            "spatial_action_map": ("policies.spatial_action_map", "SpatialActionMapNet")}
+
+
+def policy_names() -> tuple[str, ...]:
+    return tuple(k.name for k in POLICY_KINDS)
+
+
+def policy_kind(name: str) -> PolicyKind:
+    for kind in POLICY_KINDS:
+        if kind.name == name:
+            return kind
+    raise ConfigError(f"unknown policy {name!r}; choose one of {', '.join(policy_names())}")
+
+
+def learned(names) -> tuple[str, ...]:
+    """Those of ``names`` that load a checkpoint of their own (not the simulator's oracle)."""
+    return tuple(n for n in names if policy_kind(n).network is not None and not policy_kind(n).simulated_only)
+
+
+def network_class(kind: str):
+    import importlib
+
+    if kind not in NETWORKS:
+        raise ConfigError(f"unknown network kind {kind!r}; choose one of {', '.join(NETWORKS)}")
+    module, name = NETWORKS[kind]
+    return getattr(importlib.import_module(module), name)
+
+
+def network_kind_of(net) -> str:
+    for kind in NETWORKS:
+        if isinstance(net, network_class(kind)):
+            return kind
+    raise ConfigError(f"{type(net).__name__} is not a network robot-app can save")
+
+
+def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch"):
+    """A policy that needs nothing but its checkpoint (the oracle is composed with a simulated cell in robot_app/)."""
+    kind = policy_kind(name)
+    if kind.simulated_only:
+        raise ConfigError(f"{name} needs the simulated cell; build it with robot_app.trial_setup.make_policy")
+    weights = Path(checkpoint) if checkpoint else kind.default_checkpoint
+    if name == "heuristic":
+        from policies.heuristic import HeuristicPolicy
+
+        return HeuristicPolicy()
+    if name == "random":
+        from policies.heuristic import RandomPolicy
+
+        return RandomPolicy(seed)
+    if kind.network == "action_field":
+        from policies.action_field import ActionFieldPolicy
+
+        return ActionFieldPolicy.from_checkpoint(weights, mirror_average=name == "action_field", backend=backend)
+    from policies.spatial_action_map import load_sam_checkpoint
+
+    return load_sam_checkpoint(weights, backend)
