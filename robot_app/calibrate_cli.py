@@ -66,7 +66,12 @@ def board_cmd(
 
 def _sim_rig(tilt_deg: float, noise_mm: float, noise_deg: float, board_file: Path | None):
     from calibration.board import BoardSpec
-    from mock_hardware.calibration_cell import CalibrationSceneConfig, SimBoardArm, SimBoardCamera, SimCalibrationCell
+    from mock_hardware.calibration_cell import (
+        CalibrationSceneConfig,
+        SimBoardArm,
+        SimBoardCamera,
+        SimCalibrationCell,
+    )
 
     board = _board(board_file) if board_file else BoardSpec()
     cell = SimCalibrationCell(CalibrationSceneConfig(board=board, camera_tilt_deg=tilt_deg))
@@ -146,7 +151,11 @@ def verify_cmd(
     from calibration.verify import grid_pixels, parse_pixels, verify_sim
 
     if cell == "sim":
-        from mock_hardware.calibration_cell import CalibrationSceneConfig, SimBoardArm, SimCalibrationCell
+        from mock_hardware.calibration_cell import (
+            CalibrationSceneConfig,
+            SimBoardArm,
+            SimCalibrationCell,
+        )
 
         cal = CellCalibration.load(calibration, camera_serial="sim", robot_identity="sim")
         sim = SimCalibrationCell(CalibrationSceneConfig(board=BoardSpec(), camera_tilt_deg=sim_camera_tilt_deg))

@@ -40,10 +40,17 @@ def eval_cmd(
     from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
-    from policies.registry import learned
     from policies.inference import resolve_backend
+    from policies.registry import learned
+    from robot_app.evaluation import (
+        EvalConfig,
+        checkpoint_path,
+        evaluate,
+        markdown_table,
+        summarize,
+        write_reports,
+    )
     from robot_app.trial_setup import POLICIES, make_policy
-    from robot_app.evaluation import EvalConfig, checkpoint_path, evaluate, markdown_table, summarize, write_reports
 
     config = EvalConfig(
         policies=_names(policies, POLICIES, "policy"),

@@ -274,7 +274,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
     # The map picture is for the action field only (the baseline has no per-pixel pull).
     assert (out / "val_maps.png").exists() == (model == "action_field")
     if model == "action_field":
-        from robot_app.cli import export_checkpoint
+        from robot_app.train_cli import export_checkpoint
 
         shipped = tmp_path / "ship" / "action_field.pt"
         export_checkpoint(source=last, dest=shipped, eval_dir=None)

@@ -1,0 +1,110 @@
+"""``robot-app data``: training data from the simulated cell."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from robot_app.cli_options import VerticesOpt
+
+data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
+@data_app.command("generate")
+def data_generate(
+    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    scenes: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
+    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    outward_fraction: Annotated[float, typer.Option(help="Share of pulls aimed within --outward-spread-deg of outward (centroid to start) instead of uniformly; 0 is the paper's uniform sampling.")] = 0.0,
+    outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward pulls' direction range, degrees.")] = 60.0,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 2,
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here with --workers CPUs.")] = None,
+    width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
+    height: Annotated[int, typer.Option(help="Policy image height, px.")] = 96,
+    vertices: VerticesOpt = 400,
+) -> None:
+    """Generate labelled random pulls on crumpled garments (Zarr, appendable)."""
+    from tqdm import tqdm
+
+    from mock_hardware.garments import CATEGORIES
+    from robot_app.datagen import GenerationConfig, generate
+
+    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
+    unknown = [c for c in cats if c not in CATEGORIES]
+    if unknown:
+        raise typer.BadParameter(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)} or 'all'")
+    config = GenerationConfig(
+        categories=cats, hard_fraction=hard_fraction, pulls_per_scene=pulls_per_scene,
+        vertices=vertices, image_width=width, image_height=height,
+        outward_fraction=outward_fraction, outward_spread_deg=outward_spread_deg,
+    )
+    bar = tqdm(total=scenes, unit="scene", dynamic_ncols=True)
+
+    def progress(n: int, samples: int, elapsed: float) -> None:
+        bar.update(n)
+        bar.set_postfix(samples=samples, per_s=f"{samples / max(elapsed, 1e-9):.2f}")
+
+    store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,
+                     ray_address=ray_address)
+    bar.close()
+    typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
+
+
+@data_app.command("expert")
+def data_expert(
+    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    seeds: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    oracle_fraction: Annotated[float, typer.Option(help="Share of scenes rolled out by the oracle (every state labelled); the rest by the action field (last state labelled).")] = 0.3,
+    candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).")] = 12,
+    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint that rolls out and proposes; default: the shipped one.")] = None,
+    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local'.")] = None,
+    vertices: VerticesOpt = 400,
+) -> None:
+    """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
+    from tqdm import tqdm
+
+    from mock_hardware.garments import CATEGORIES
+    from robot_app.expert_data import ExpertDataConfig, generate_expert
+    from robot_app.oracle import OracleConfig
+
+    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
+    per_source = max(candidates // 3, 1)  # a third from the network, a sixth from the heuristic, the rest uniform
+    config = ExpertDataConfig(
+        categories=cats, hard_fraction=hard_fraction, oracle_fraction=oracle_fraction, vertices=vertices,
+        candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
+        checkpoint=str(checkpoint) if checkpoint else None,
+    )
+    bar = tqdm(total=seeds, unit="scene", dynamic_ncols=True)
+
+    def progress(n: int, pulls: int, elapsed: float) -> None:
+        bar.update(n)
+        bar.set_postfix(pulls=pulls, per_s=f"{pulls / max(elapsed, 1e-9):.2f}")
+
+    store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,
+                            ray_address=ray_address)
+    bar.close()
+    typer.echo(f"{out}: {store.n_scenes} labelled states, {store.n_samples} labelled pulls")
+
+
+@data_app.command("summary")
+def data_summary(
+    store: Annotated[Path, typer.Argument(help="Zarr store written by `robot-app data generate`.")],
+    first_scenes: Annotated[Optional[int], typer.Option(help="Only the store's first N scenes.")] = None,
+) -> None:
+    """Scenes, pulls and the distribution of their coverage gains, with the options the store was made with."""
+    from policies.store import DataStore, label_summary
+
+    opened = DataStore.open(store)
+    s = label_summary(opened, first_scenes)
+    typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard), {s['pulls']} labelled pulls")
+    typer.echo(f"coverage gain: mean {s['mean']:+.4f}, sd {s['sd']:.4f}; {s['share_gain']:.0%} gain over 0.005, "
+               f"{s['share_loss']:.0%} lose over 0.005")
+    generation = dict(opened.attrs).get("generation", {})
+    typer.echo("made with: " + ", ".join(f"{k}={v}" for k, v in generation.items()))

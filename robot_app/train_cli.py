@@ -1,0 +1,59 @@
+"""``robot-app train`` and ``export-checkpoint``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+
+def train_cmd(
+    data: Annotated[list[Path], typer.Option(help="Zarr store written by `robot-app data generate`; repeat to train on several.")],
+    out: Annotated[Path, typer.Option(help="Folder for checkpoints and loss curves.")] = Path("runs/train"),
+    config: Annotated[Optional[Path], typer.Option(help="TOML config (default configs/train_default.toml).")] = None,
+    epochs: Annotated[Optional[int], typer.Option(help="Override [train] epochs.")] = None,
+    batch_size: Annotated[Optional[int], typer.Option(help="Override [train] batch_size.")] = None,
+    lr: Annotated[Optional[float], typer.Option(help="Override [train] lr.")] = None,
+    threads: Annotated[Optional[int], typer.Option(help="Override [train] threads (CPU).")] = None,
+    label: Annotated[Optional[str], typer.Option(help="coverage_delta (smoothing) or iou_delta (alignment).")] = None,
+    lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
+    model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
+    rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",
+                                                      help="Override [train] rotations (random turns of the scene).")] = None,
+    backbone_weights: Annotated[Optional[Path], typer.Option(help="A torchvision resnet18 state dict to start from.")] = None,
+    init_from: Annotated[Optional[Path], typer.Option(
+        help="Start from this checkpoint's weights (e.g. policies/checkpoints/action_field.pt) with a fresh "
+             "optimizer and schedule: fine-tune on more or other data.")] = None,
+    resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
+) -> None:
+    """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
+    from policies.train import train
+    from policies.train_config import load_train_config
+
+    cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
+                                     "label": label, "lambda_s": lambda_s, "model": model,
+                                     "rotations": rotations})
+    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from)
+    typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
+
+
+def export_checkpoint(
+    source: Annotated[Path, typer.Option("--from", help="Training checkpoint (e.g. runs/train/last.pt).")],
+    dest: Annotated[Path, typer.Option("--to", help="Where to write the shipping checkpoint.")] = Path("policies/checkpoints/action_field.pt"),
+    eval_dir: Annotated[Optional[list[Path]], typer.Option("--eval", help="`robot-app eval` output folders to put in the model card.")] = None,
+) -> None:
+    """Write a training checkpoint as a shipping one (fp16 weights, no optimizer state) and its model card."""
+    from policies.checkpoint import load_checkpoint, save_checkpoint
+    from policies.model_card import copy_training_figures, write_model_card
+
+    net, payload = load_checkpoint(source)
+    extra = {k: v for k, v in payload["extra"].items()}
+    extra["exported_from"] = str(source)
+    save_checkpoint(dest, net, extra, half=True)
+    try:
+        figures = copy_training_figures(source.parent, dest.with_name(dest.stem + "_training"))
+        card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir, figures)
+    except FileNotFoundError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--eval") from None
+    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}) and {card}")

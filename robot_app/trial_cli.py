@@ -1,0 +1,167 @@
+"""``robot-app run-trial`` and ``replay``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from drivers.errors import ConfigError, RobotAppError
+from robot_app.cli_options import (
+    DifficultyOpt,
+    GarmentFileOpt,
+    GarmentOpt,
+    SeedOpt,
+    VerticesOpt,
+)
+
+
+def run_trial(
+    garment: GarmentOpt = "tshirt",
+    garment_file: GarmentFileOpt = None,
+    cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, or oracle (simulated cell only: best of 16 tried pulls).")] = "auto",
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
+    arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
+    difficulty: DifficultyOpt = "hard",
+    seed: SeedOpt = 0,
+    vertices: VerticesOpt = 400,
+    max_actions: Annotated[int, typer.Option(help="Stop after this many actions.", min=0, max=1000)] = 10,
+    plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
+    plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).", min=0)] = 3,
+    repeat_radius_px: Annotated[float, typer.Option(help="Try a pull that gained under --plateau-epsilon again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
+    target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
+    press_force: Annotated[Optional[float], typer.Option(help="Press force of each pull, newtons (default: the arm's configured press_force_n; at most its hard limit).")] = None,
+    flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>); an existing one is refused without --overwrite.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace the record and recording of a trial already in --out.")] = False,
+    dry_run: Annotated[bool, typer.Option(help="Plan and log every action without moving.")] = False,
+    random_appearance: Annotated[bool, typer.Option(help="Simulated cell: colours and light from the seed.")] = False,
+    backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
+    inject: Annotated[Optional[list[str]], typer.Option(help="With --arm ur-sim: a fault during the N-th pull, NAME@N; NAME is protective-stop, force-spike, disconnect or interrupt. Repeatable.")] = None,
+    reobserve_after_force_limit: Annotated[bool, typer.Option(help="After a force-limit abort, observe again and go on instead of ending the trial.")] = False,
+) -> None:
+    """Run a smoothing trial: capture, segment, decide, pull, until plateau or max actions."""
+    from robot_app.trial_safety import check_trial_folder, sigterm_raises
+    from robot_app.trial_setup import (
+        SimTrialSetup,
+        default_trial_folder,
+        make_policy,
+        sim_trial_runner,
+    )
+    from trials.runner import TrialConfig
+    from trials.stopping import StopRule
+
+    # Everything a user gave is checked here, before a cell is built or hardware connects.
+    if flat_area_m2 is not None and not 0.01 <= flat_area_m2 <= 4.0:
+        raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
+    if arm not in ("sim", "ur-sim"):
+        raise typer.BadParameter(f"{arm!r} is not an arm of the simulated cell; choose sim or ur-sim", param_hint="--arm")
+    if policy == "oracle" and cell != "sim":
+        from robot_app.oracle import refuse_on_real_cell
+
+        refuse_on_real_cell()
+    real = None
+    if cell != "sim":
+        from robot_app.cell_config import RealCellConfig
+
+        real = RealCellConfig.load(Path("cell.toml") if cell == "real" else Path(cell))
+        real.check_files()  # calibration and background read and checked before anything connects
+    press_force_n = resolve_press_force(press_force, arm, real)
+    stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
+    folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
+    check_trial_folder(folder, overwrite)
+    config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
+                         repeat_min_gain=plateau_epsilon, reobserve_after_force_limit=reobserve_after_force_limit)
+    if policy == "auto":
+        from policies.action_field import DEFAULT_CHECKPOINT
+
+        policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
+    chosen = make_policy(policy, seed, checkpoint, backend)
+    if real is None:
+        setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
+                              tuple(inject or ()))
+        runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)
+        typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
+    else:
+        from mock_hardware.scene import SimCameraConfig
+        from robot_app.cell_config import real_trial_runner
+        from robot_app.sim_setup import garment_outline
+
+        if inject:
+            raise ConfigError("--inject works on the simulated cell's UR stand-in only (--cell sim --arm ur-sim)")
+        area = flat_area_m2 if flat_area_m2 is not None else garment_outline(garment, garment_file, None, SimCameraConfig()).area_m2
+        runner = real_trial_runner(real, chosen, folder, config, area, typer.echo)
+        typer.echo(f"trial on the real cell ({real.path}): flat area {area:.3f} m^2, policy {policy}")
+    with sigterm_raises():
+        result = runner.run()
+    typer.echo(f"stopped: {result.stop_reason}")
+    typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")
+    typer.echo(f"record and recording in {result.folder}")
+
+
+def resolve_press_force(press_force: float | None, arm: str, real) -> float:
+    """The press force a trial uses: the option, else the arm's configuration; checked against its hard limit."""
+    from drivers.ur_arm import check_press_force
+
+    if real is not None:
+        arm_config = real.arm_config()
+        configured, limit = arm_config.press_force_n, arm_config.hard_force_limit_n
+    elif arm == "ur-sim":
+        from mock_hardware.ur_standin import standin_config
+
+        standin = standin_config()
+        configured, limit = standin.press_force_n, standin.hard_force_limit_n
+    else:
+        from mock_hardware.pull import SimPullConfig
+
+        configured, limit = SimPullConfig.press_force_n, SimPullConfig.hard_force_limit_n
+    force = configured if press_force is None else press_force
+    check_press_force(force, limit, "--press-force" if press_force is not None else "the configured press force")
+    return float(force)
+
+
+def replay(
+    trial: Annotated[Path, typer.Argument(help="A trial folder (or its trial.rrd).")],
+    summary: Annotated[bool, typer.Option(help="Print the per-step table instead of opening the viewer.")] = False,
+    web: Annotated[bool, typer.Option(help="Serve the web viewer (for headless machines).")] = False,
+    repair: Annotated[bool, typer.Option(help="Only make a recording cut short by a kill whole again (no viewer).")] = False,
+) -> None:
+    """Open a logged trial in the Rerun viewer, or print its summary (a recording cut short by a kill is repaired first)."""
+    import subprocess
+
+    from trials.record import RECORDING_NAME, read_record
+
+    folder = trial.parent if trial.suffix == ".rrd" else trial
+    if summary:
+        rec = read_record(folder)
+        for number, why in rec.skipped:
+            typer.echo(f"skipped line {number} of {folder / 'trial.jsonl'}: {why}", err=True)
+        typer.echo(f"trial {rec.start.get('trial_id', '?')}  policy {rec.start.get('policy')}  "
+                   f"garment {rec.start.get('garment', '?')}  cell {rec.start.get('cell', '?')}")
+        typer.echo(f"{'step':>4}  {'coverage':>8}  {'gain':>7}  {'capture':>8}  {'segment':>8}  {'policy':>8}  {'execute':>9}")
+        prev = None
+        for s in rec.steps:
+            t = {k: (v if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan"))
+                 for k, v in s.get("timings_ms", {}).items()}
+            gain = "" if prev is None else f"{s['coverage'] - prev:+.3f}"
+            typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}  {t.get('capture', 0):8.1f}  "
+                       f"{t.get('segment', 0):8.1f}  {t.get('policy', 0):8.1f}  {t.get('execute', 0):9.1f}")
+            prev = s["coverage"]
+        typer.echo(f"stopped: {rec.stop_reason}")
+        return
+    rrd = folder / RECORDING_NAME
+    if not rrd.exists():
+        raise RobotAppError(f"{rrd} does not exist; pass a folder written by `robot-app run-trial`")
+    from trials.recording_repair import repair_recording, rerun_executable
+
+    kept = repair_recording(rrd)
+    if kept is not None:
+        typer.echo(f"{rrd} had no footer (the trial was killed): rewrote it from the chunks it holds; "
+                   f"the original is {kept}", err=True)
+    if repair:
+        typer.echo(f"{rrd} is complete" if kept is None else f"repaired {rrd}")
+        return
+    args = [rerun_executable(), str(rrd)] + (["--web-viewer", "--serve-web"] if web else [])
+    raise typer.Exit(subprocess.call(args))
