@@ -124,7 +124,6 @@ def test_sigterm_ends_a_trial_in_its_safe_state_with_the_record_closed(tmp_path)
     (["--inject", "protective-stop@1"], "needs --arm ur-sim"),
 ])
 def test_bad_arguments_are_refused_before_anything_is_built(tmp_path, args, words):
-    started = time.perf_counter()
     result = run_cli("run-trial", "--out", str(tmp_path / "t"), *args)
     assert result.returncode != 0
     assert words in result.stdout + result.stderr and "Traceback" not in result.stderr
