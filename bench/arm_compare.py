@@ -5,7 +5,7 @@ direction from one restored snapshot; the coverage change (from the
 simulator state), the distance slid and the peak force are compared pull by
 pull. Outward pulls from near the outline, as a smoothing policy makes them.
 
-    python bench/arm_compare.py --garment tshirt --seeds 0,1,2,3 --pulls 3 --out bench/results/arm_compare.csv
+    python bench/arm_compare.py --garment tshirt --seeds 0,1,2,3 --pulls 3 --out results/benchmarks/arm_compare.csv
 """
 
 import argparse

@@ -1,6 +1,6 @@
 """Coverage distribution of crumpled states over many seeds.
 
-    python bench/crumple_stats.py --garment tshirt --seeds 50 --out bench/results/crumple_tshirt.csv
+    python bench/crumple_stats.py --garment tshirt --seeds 50 --out results/benchmarks/crumple_tshirt.csv
 """
 
 import argparse

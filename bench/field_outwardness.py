@@ -21,7 +21,7 @@ from policies.store import DataStore
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoints", nargs="+")
-    parser.add_argument("--data", default="data/long_sleeve_v2")
+    parser.add_argument("--data", default="data/long_sleeve_expert")
     parser.add_argument("--scenes", type=int, default=40, help="the store's last N scenes")
     args = parser.parse_args()
     torch.set_num_threads(1)

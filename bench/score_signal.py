@@ -8,11 +8,11 @@ over those aimed near outward (from the garment's centroid through the
 start), and over those aimed near the field's own direction — the pulls the
 policy would make.
 
-    python bench/score_signal.py --store data/long_sleeve_v2 --first-scene 408
+    python bench/score_signal.py --store data/long_sleeve_expert --first-scene 408
     python bench/score_signal.py --checkpoint runs/exp_G/last.pt --first-scene 408
 
 Use scenes the checkpoint did not train on (the shipped model saw the first
-408 scenes of ``data/long_sleeve_v2``).
+408 scenes of ``data/long_sleeve_expert``).
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def _corr(a: np.ndarray, b: np.ndarray) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", type=Path, default=Path("data/long_sleeve_v2"))
+    parser.add_argument("--store", type=Path, default=Path("data/long_sleeve_expert"))
     parser.add_argument("--first-scene", type=int, default=408, help="first scene index to use")
     parser.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
     args = parser.parse_args()
