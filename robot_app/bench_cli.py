@@ -140,6 +140,7 @@ def bench_backends(
     images: Annotated[int, typer.Option(help="Held-out images to compare on.")] = 200,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     int8: Annotated[bool, typer.Option(help="Also OpenVINO int8 (NNCF, calibrated on 200 training images of the store).")] = False,
+    split: Annotated[str, typer.Option(help="val: the store's held-out scenes (for a model trained on it); all: every scene (for a model trained on other data).")] = "val",
 ) -> None:
     """Do the runtimes choose the same pulls as torch fp32? Pixel distance, angle, and true gain where labelled."""
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
@@ -149,8 +150,11 @@ def bench_backends(
 
     opened = DataStore.open(store)
     scenes, samples = opened.read_scenes(), opened.read_samples()
-    val = np.flatnonzero(held_out(scenes["seed"], 0.1))[:images]
-    train_rows = np.flatnonzero(~held_out(scenes["seed"], 0.1))[:200]
+    if split not in ("val", "all"):
+        raise typer.BadParameter("choose val or all", param_hint="--split")
+    is_val = held_out(scenes["seed"], 0.1)
+    val = (np.flatnonzero(is_val) if split == "val" else np.arange(len(is_val)))[:images]
+    train_rows = np.flatnonzero(~is_val)[:200]
     # A labelled pull at a start pixel: the store's own action-field candidates are the torch policy's picks.
     labels = []
     for row in val:
@@ -171,7 +175,8 @@ def bench_backends(
         q = AF(load_checkpoint(weights, kind="action_field")[0], threads=1, checkpoint=weights)
         q.runner = make_runner(q.net, "openvino", weights, 1, "int8", calibration)
         others.append(("openvino", q))
-    typer.echo(f"{len(val)} held-out images of {store}; chosen pull against torch fp32 (mirror-averaged)")
+    typer.echo(f"{len(val)} {'held-out ' if split == 'val' else ''}images of {store}; chosen pull against torch fp32 "
+               "(mirror-averaged)")
     typer.echo("backend   precision  same pixel  median px  p90 px  median angle deg  labelled  gain torch  gain other")
     for name, policy in others:
         a = decision_agreement(torch_policy, policy, scenes["rgb"][val], scenes["mask"][val], labels)
