@@ -1,0 +1,83 @@
+"""A picture of one simulated trial: the camera frame before each pull with the pull drawn, and the coverage curve.
+
+    python bench/trial_figure.py --garment long_sleeve --seed 1000001 --policy action_field --out results/trial.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from robot_app.trial_setup import SimTrialSetup, make_policy, sim_trial_runner  # noqa: E402
+from trials.record import read_record  # noqa: E402
+from trials.runner import TrialConfig  # noqa: E402
+
+
+class _KeepFrames:
+    """The runner's camera, keeping every frame it hands out."""
+
+    def __init__(self, camera) -> None:
+        self._camera, self.frames = camera, []
+
+    def __getattr__(self, name):
+        return getattr(self._camera, name)
+
+    def capture(self):
+        frame = self._camera.capture()
+        self.frames.append(frame.rgb.copy())
+        return frame
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--garment", default="long_sleeve")
+    parser.add_argument("--seed", type=int, default=1_000_001)
+    parser.add_argument("--policy", default="action_field")
+    parser.add_argument("--panels", type=int, default=4, help="frames shown (the first ones)")
+    parser.add_argument("--out", type=Path, default=Path("results/trial.png"))
+    args = parser.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path("runs") / f"figure_{args.garment}_{args.seed}_{args.policy}"
+    runner = sim_trial_runner(SimTrialSetup(garment=args.garment, seed=args.seed), make_policy(args.policy, args.seed),
+                              folder, TrialConfig(rerun=False), echo=print)
+    runner.camera = camera = _KeepFrames(runner.camera)
+    runner.run()
+    record = read_record(folder)
+    steps = record.steps
+    n = min(args.panels, len(steps) - 1)
+    fig, axes = plt.subplots(1, n + 1, figsize=(3.2 * (n + 1), 3.0))
+    for i in range(n):
+        ax = axes[i]
+        ax.imshow(camera.frames[i])
+        action = steps[i + 1].get("action")
+        if action:
+            dx = action["distance_px"] * np.cos(action["theta_rad"])
+            dy = action["distance_px"] * np.sin(action["theta_rad"])
+            ax.arrow(action["x_px"], action["y_px"], dx, dy, color="red", width=4, length_includes_head=True)
+        ax.set_title(f"step {i}: coverage {steps[i]['coverage']:.2f}", fontsize=9)
+        ax.axis("off")
+    curve = [s["coverage"] for s in steps]
+    axes[-1].plot(range(len(curve)), curve, marker="o")
+    axes[-1].set_xlabel("actions")
+    axes[-1].set_ylabel("coverage")
+    axes[-1].set_ylim(0, 1)
+    axes[-1].set_title(f"{args.policy}: {record.stop_reason[:30]}", fontsize=9)
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=80)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
