@@ -83,12 +83,16 @@ class CellCalibration:
     def load(cls, path: Path, camera_serial: str | None = None, robot_identity: str | None = None) -> "CellCalibration":
         path = Path(path)
         redo = "run `robot-app calibrate hand-eye` to make a new one"
+        if path.is_dir():
+            raise CalibrationError(f"calibration file {path} is a folder; give the calibration.json inside it")
         try:
             data = json.loads(path.read_text())
         except FileNotFoundError:
             raise CalibrationError(f"calibration file {path} not found; {redo}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
             raise CalibrationError(f"calibration file {path} is corrupt ({exc}); {redo}") from None
+        except OSError as exc:
+            raise CalibrationError(f"calibration file {path} could not be read ({exc.strerror}); {redo}") from None
         if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
             raise CalibrationError(f"{path} is not a robot-app calibration file; {redo}")
         version = data.get("version")

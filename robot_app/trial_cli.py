@@ -94,8 +94,12 @@ def run_trial(
         area = flat_area_m2 if flat_area_m2 is not None else garment_outline(garment, garment_file, None, SimCameraConfig()).area_m2
         runner = real_trial_runner(real, chosen, folder, config, area, typer.echo)
         typer.echo(f"trial on the real cell ({real.path}): flat area {area:.3f} m^2, policy {policy}")
-    with sigterm_raises():
-        result = runner.run()
+    try:
+        with sigterm_raises():
+            result = runner.run()
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted (Ctrl-C): the arm was sent to its safe state; the record is in {folder}", err=True)
+        raise typer.Exit(130) from None
     typer.echo(f"stopped: {result.stop_reason}")
     typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")
     typer.echo(f"record and recording in {result.folder}")

@@ -85,14 +85,25 @@ def test_a_force_limit_can_instead_reobserve_and_go_on(tmp_path):
     assert "force_limit" in kinds
 
 
-def test_the_cli_injects_a_protective_stop_and_reports_it_with_its_exit_code(tmp_path):
+@pytest.mark.parametrize("fault, code, words", [
+    ("protective-stop@2", 2, "protective stop"),
+    ("force-spike@2", 2, "exceeded the hard limit"),
+    ("disconnect@2", 2, "lost the connection"),
+    ("interrupt@2", 130, "interrupted"),
+])
+def test_the_cli_injects_each_fault_and_reports_it_with_its_exit_code(tmp_path, fault, code, words):
     out = tmp_path / "t"
     result = run_cli("run-trial", "--arm", "ur-sim", "--policy", "heuristic", "--difficulty", "easy", "--seed", "3",
-                     "--max-actions", "2", "--inject", "protective-stop@2", "--out", str(out))
-    assert result.returncode == 2, result.stdout + result.stderr
-    assert "protective stop" in result.stderr and "Traceback" not in result.stderr
+                     "--max-actions", "2", "--inject", fault, "--out", str(out))
+    assert result.returncode == code, result.stdout + result.stderr
+    assert words in result.stderr and "Traceback" not in result.stderr
     record = read_record(out)
-    assert len(record.steps) == 2 and "protective stop" in record.stop_reason
+    assert len(record.steps) == 2 and record.end is not None  # the first pull's step, and the end line
+
+
+def test_calibrate_verify_on_a_folder_says_so(tmp_path):
+    result = run_cli("calibrate", "verify", "--calibration", str(tmp_path))
+    assert result.returncode == 2 and "is a folder" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_sigterm_ends_a_trial_in_its_safe_state_with_the_record_closed(tmp_path):
