@@ -12,7 +12,7 @@ from robot_app.bench_cli import bench_app
 from robot_app.calibrate_cli import calibrate_app
 from robot_app.camera_cli import camera_app
 from robot_app.data_cli import data_app
-from robot_app.eval_cli import eval_cmd
+from robot_app.eval_cli import compare_cmd, eval_cmd
 from robot_app.sim_cli import sim_app
 from robot_app.train_cli import export_checkpoint, train_cmd
 from robot_app.trial_cli import replay, run_trial
@@ -25,7 +25,8 @@ app = typer.Typer(
 for sub_app, name in ((sim_app, "sim"), (bench_app, "bench"), (data_app, "data"), (camera_app, "camera"),
                       (arm_app, "arm"), (calibrate_app, "calibrate")):
     app.add_typer(sub_app, name=name)
-for command, name in ((run_trial, "run-trial"), (replay, "replay"), (eval_cmd, "eval"), (train_cmd, "train"),
+for command, name in ((run_trial, "run-trial"), (replay, "replay"), (eval_cmd, "eval"), (compare_cmd, "compare"),
+                      (train_cmd, "train"),
                       (export_checkpoint, "export-checkpoint")):
     app.command(name)(command)
 

@@ -75,3 +75,33 @@ def eval_cmd(
     written = write_reports(out, rows, config)
     typer.echo(markdown_table(summarize(rows, config), config))
     typer.echo("wrote " + ", ".join(str(p) for p in written))
+
+
+def compare_cmd(
+    a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/expert:action_field")],
+    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/cell3:heuristic")],
+) -> None:
+    """Paired final coverage of two policies over the scenes both ran (two folders of the same simulated cell)."""
+    import json
+
+    from robot_app.evaluation import paired_final_coverage, read_results
+
+    sides = []
+    for spec in (a, b):
+        folder, _, policy = spec.rpartition(":")
+        if not folder or not policy:
+            raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
+        config = Path(folder) / "config.json"
+        cell = json.loads(config.read_text()).get("cell_version") if config.exists() else None
+        sides.append((read_results(Path(folder)), policy, cell))
+    if sides[0][2] != sides[1][2]:
+        raise ConfigError(f"{a} and {b} ran on different simulated cells ({sides[0][2]} and {sides[1][2]}): "
+                          "their scenes differ")
+    rows = paired_final_coverage(sides[0][0], sides[0][1], sides[1][0], sides[1][1])
+    if not rows:
+        raise ConfigError(f"{a} and {b} share no finished scene")
+    typer.echo(f"| task | scenes | {a} | {b} | paired difference |")
+    typer.echo("| --- | --- | --- | --- | --- |")
+    for r in rows:
+        typer.echo(f"| {r.category} {r.difficulty} | {r.n} | {r.mean_a:.3f} | {r.mean_b:.3f} | "
+                   f"{r.difference:+.3f} ± {r.se:.3f} |")

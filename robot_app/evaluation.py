@@ -474,3 +474,35 @@ def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+@dataclass
+class PairedDifference:
+    category: str
+    difficulty: str
+    n: int
+    mean_a: float
+    mean_b: float
+    difference: float  # mean of (a - b) over the scenes both ran
+    se: float
+
+
+def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict], policy_b: str) -> list[PairedDifference]:
+    """Final coverage of two policies over the scenes both finished, by category and difficulty.
+
+    The rows may come from two folders: a scene is (category, difficulty, seed) on the
+    cell both folders name, so the same seed is the same crumpled state.
+    """
+    def finals(rows: list[dict], policy: str) -> dict[tuple, float]:
+        return {(r["category"], r["difficulty"], r["seed"]): r["coverages"][-1]
+                for r in rows if r["policy"] == policy and "coverages" in r}
+
+    a, b = finals(rows_a, policy_a), finals(rows_b, policy_b)
+    out = []
+    for task in sorted({k[:2] for k in a.keys() & b.keys()}):
+        keys = sorted(k for k in a.keys() & b.keys() if k[:2] == task)
+        diff = np.array([a[k] - b[k] for k in keys])
+        se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+        out.append(PairedDifference(task[0], task[1], len(keys), float(np.mean([a[k] for k in keys])),
+                                    float(np.mean([b[k] for k in keys])), float(diff.mean()), se))
+    return out

@@ -156,3 +156,16 @@ def test_the_reports_cover_every_task_and_policy_the_folder_holds(tmp_path):
     assert heuristic_row.split(" | ")[1:3] == ["—", "0.700 ± 0.000 / 0.700 ± 0.000"]
     tables = (tmp_path / "paper_tables.md").read_text()
     assert "| heuristic | — | — | — | 0.700 ± 0.000 (n=1) | 4.0 |" in tables
+
+
+def test_paired_differences_pair_scenes_by_seed_across_folders():
+    from robot_app.evaluation import paired_final_coverage
+
+    a = [{"policy": "x", "category": "tshirt", "difficulty": "hard", "seed": s, "coverages": [0.4, 0.5 + 0.01 * s]}
+         for s in range(4)]
+    b = [{"policy": "y", "category": "tshirt", "difficulty": "hard", "seed": s, "coverages": [0.4, 0.45]}
+         for s in range(1, 6)] + [{"policy": "y", "category": "tshirt", "difficulty": "hard", "seed": 0, "error": "x"}]
+    (row,) = paired_final_coverage(a, "x", b, "y")
+    assert row.n == 3  # seeds 1-3: those both finished
+    assert row.difference == pytest.approx(np.mean([0.05 + 0.01 * s for s in (1, 2, 3)]))
+    assert row.se == pytest.approx(np.std([0.06, 0.07, 0.08], ddof=1) / np.sqrt(3))
