@@ -99,13 +99,43 @@ class ActionFieldPolicy:
             )
             for r, c in top_k_in_mask(maps["score"], small_mask, k)
         ]
-        decision_time = time.perf_counter() - t0
-        fld = ActionField(
-            cv2.resize(maps["score"], (W, H), interpolation=cv2.INTER_LINEAR),
-            cv2.resize(theta.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST),
-            cv2.resize(maps["distance_px"] * sx, (W, H), interpolation=cv2.INTER_LINEAR),
-        )
-        return PolicyDecision(candidates[0], candidates, fld, decision_time)
+        fld = FrameField(maps["score"], theta.astype(np.float32), maps["distance_px"] * sx, (H, W))
+        return PolicyDecision(candidates[0], candidates, fld, time.perf_counter() - t0)
+
+
+class FrameField(ActionField):
+    """The field at the frame's resolution, upsampled from the policy's maps only when someone looks.
+
+    A decision needs only the picks; the full-size maps are for display (Rerun), and
+    upsampling them cost a fifth of a one-image decision.
+    """
+
+    def __init__(self, score: np.ndarray, theta_rad: np.ndarray, distance_px: np.ndarray,
+                 frame_shape: tuple[int, int]) -> None:
+        object.__setattr__(self, "_small", (score, theta_rad, distance_px))
+        object.__setattr__(self, "_size", (frame_shape[1], frame_shape[0]))
+        object.__setattr__(self, "_full", None)
+
+    def _upsampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._full is None:
+            score, theta, distance = self._small
+            full = (cv2.resize(score, self._size, interpolation=cv2.INTER_LINEAR),
+                    cv2.resize(theta, self._size, interpolation=cv2.INTER_NEAREST),
+                    cv2.resize(distance, self._size, interpolation=cv2.INTER_LINEAR))
+            object.__setattr__(self, "_full", full)
+        return self._full
+
+    @property
+    def score(self) -> np.ndarray:  # type: ignore[override]
+        return self._upsampled()[0]
+
+    @property
+    def theta_rad(self) -> np.ndarray:  # type: ignore[override]
+        return self._upsampled()[1]
+
+    @property
+    def distance_px(self) -> np.ndarray:  # type: ignore[override]
+        return self._upsampled()[2]
 
 
 def mirror_mean(maps: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
