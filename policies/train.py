@@ -68,6 +68,12 @@ class TrainConfig:
     # NetworkConfig keys other than width and height (those come from the
     # data), e.g. {"decoder_channels": [128, 64, 32, 16, 16]}; empty: the defaults.
     network: dict = field(default_factory=dict)
+    # Train on the store's first share of scene seeds (in the order they were generated): a learning curve.
+    data_fraction: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.data_fraction <= 1.0:
+            raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
 
 
 def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
@@ -97,6 +103,14 @@ def held_out(seeds: np.ndarray, fraction: float, split_seed: int = 0) -> np.ndar
         if out.all():
             out[np.argmax(draws)] = False
     return out
+
+
+def first_seeds(scene_seed: np.ndarray, samples: dict[str, np.ndarray], fraction: float) -> dict[str, np.ndarray]:
+    """The samples of the first ``fraction`` of the scene seeds, in the order the store holds them."""
+    order = list(dict.fromkeys(scene_seed.tolist()))
+    keep = set(order[: max(1, math.ceil(fraction * len(order)))])
+    rows = np.array([int(scene_seed[s]) in keep for s in samples["scene"]], bool)
+    return {k: v[rows] for k, v in samples.items()}
 
 
 def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -136,6 +150,8 @@ class TrainingData:
         self.rgb = scenes["rgb"]
         self.mask = scenes["mask"]
         self.scene_seed = scenes["seed"]
+        if config.data_fraction < 1.0:
+            samples = first_seeds(scenes["seed"], samples, config.data_fraction)
         labels = samples[config.label].astype(np.float32)
         kept = prune_indices(labels, config.prune)
         self.raw_labels = labels

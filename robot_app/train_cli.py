@@ -26,6 +26,7 @@ def train_cmd(
         help="Start from this checkpoint's weights (e.g. policies/checkpoints/action_field.pt) with a fresh "
              "optimizer and schedule: fine-tune on more or other data.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
+    data_fraction: Annotated[Optional[float], typer.Option(help="Train on the first share (0-1] of the store's scene seeds: points of a learning curve.")] = None,
 ) -> None:
     """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
     from policies.train import train
@@ -33,7 +34,7 @@ def train_cmd(
 
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "label": label, "lambda_s": lambda_s, "model": model,
-                                     "rotations": rotations})
+                                     "rotations": rotations, "data_fraction": data_fraction})
     last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 

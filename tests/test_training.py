@@ -442,3 +442,15 @@ def test_data_summary_counts_the_first_scenes_and_their_gains(synthetic_store):
     assert first["share_gain"] == pytest.approx(np.mean(gains[:20] > 0.005))
     result = CliRunner().invoke(app, ["data", "summary", str(synthetic_store)])
     assert result.exit_code == 0 and "6 scenes (6 hard), 60 labelled pulls" in result.stdout
+
+
+def test_a_data_fraction_keeps_whole_seeds_in_store_order():
+    from policies.train import TrainConfig, first_seeds
+
+    scene_seed = np.array([7, 7, 3, 9, 9, 9, 1])  # rows of a store: seed 7 has two states, seed 9 three
+    samples = {"scene": np.array([0, 1, 1, 2, 3, 4, 5, 6]), "coverage_delta": np.arange(8.0)}
+    half = first_seeds(scene_seed, samples, 0.5)  # seeds 7 and 3, the first two of four
+    assert half["scene"].tolist() == [0, 1, 1, 2]
+    assert first_seeds(scene_seed, samples, 1.0)["scene"].tolist() == samples["scene"].tolist()
+    with pytest.raises(ConfigError, match="data_fraction"):
+        TrainConfig(data_fraction=0.0)
