@@ -69,6 +69,32 @@ def hardware_reset(serial: str) -> None:
     raise CameraError(f"no RealSense with serial {serial} is connected; `robot-app camera list` shows what is")
 
 
+def record_to_file(out: Path, seconds: float, serial: str | None = None, width: int = 640, height: int = 480,
+                   fps: int = 30) -> int:
+    """Record colour and depth from a device to ``out`` (a ROS 2 bag, .db3) for ``seconds``; returns the framesets."""
+    rs = _rs()
+    cfg = rs.config()
+    if serial:
+        cfg.enable_device(serial)
+    cfg.enable_stream(rs.stream.color, width, height, rs.format.rgb8, fps)
+    cfg.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
+    cfg.enable_record_to_file(str(out))
+    pipeline = rs.pipeline()
+    try:
+        pipeline.start(cfg)
+    except RuntimeError as exc:
+        raise CameraError(f"could not start the camera ({exc}); `robot-app camera list` shows what is connected") from None
+    t_end = time.time() + seconds
+    n = 0
+    try:
+        while time.time() < t_end:
+            pipeline.wait_for_frames(2000)
+            n += 1
+    finally:
+        pipeline.stop()
+    return n
+
+
 class RealSenseCamera(ConnectedInWith):
     def __init__(self, config: RealSenseConfig = RealSenseConfig(), sleep=time.sleep) -> None:
         self.config = config

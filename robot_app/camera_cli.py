@@ -47,30 +47,9 @@ def camera_record(
         write_recording(out, frames)
         typer.echo(f"wrote {len(frames)} simulated frames to {out}")
         return
-    import time as _time
+    from drivers.realsense import record_to_file
 
-    from drivers.realsense import _rs
-
-    rs = _rs()
-    cfg = rs.config()
-    if serial:
-        cfg.enable_device(serial)
-    cfg.enable_stream(rs.stream.color, 640, 480, rs.format.rgb8, 30)
-    cfg.enable_stream(rs.stream.depth, 640, 480, rs.format.z16, 30)
-    cfg.enable_record_to_file(str(out))
-    pipeline = rs.pipeline()
-    try:
-        pipeline.start(cfg)
-    except RuntimeError as exc:
-        raise RobotAppError(f"could not start the camera ({exc}); `robot-app camera list` shows what is connected") from None
-    t_end = _time.time() + seconds
-    n = 0
-    try:
-        while _time.time() < t_end:
-            pipeline.wait_for_frames(2000)
-            n += 1
-    finally:
-        pipeline.stop()
+    n = record_to_file(out, seconds, serial)
     typer.echo(f"recorded {n} framesets to {out}")
 
 
