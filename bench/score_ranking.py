@@ -1,0 +1,75 @@
+"""How well a checkpoint's score ranks the labelled pulls of a store's held-out states.
+
+    python bench/score_ranking.py --store data/long_sleeve_expert --checkpoint policies/checkpoints/action_field.pt
+
+The share of held-out states whose best-scored labelled pull gains within 0.01 of the state's best, the mean
+regret, and the same share for a pull drawn at random (what training reports each epoch, here for any model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from policies.checkpoint import load_checkpoint  # noqa: E402
+from policies.store import DataStore  # noqa: E402
+from policies.train import TrainConfig, TrainingData, ranking  # noqa: E402
+
+
+class HeuristicScore:
+    """The heuristic's score map in the shape ``ranking`` asks of a network (it reads the mask only)."""
+
+    training = False
+
+    def __init__(self) -> None:
+        from policies.heuristic import HeuristicPolicy
+
+        self.policy = HeuristicPolicy()
+        self.masks: np.ndarray | None = None
+
+    def parameters(self):
+        import torch
+
+        yield torch.zeros(1)
+
+    def eval(self):
+        return self
+
+    def train(self, mode: bool = True):
+        return self
+
+    def __call__(self, x):
+        import torch
+
+        rgb = x.permute(0, 2, 3, 1).numpy()
+        # The garment is the non-background colour: the store's masks are what the heuristic reads.
+        scores = [self.policy.act(None, self.masks[i]).field.score for i in range(len(rgb))]
+        return {"score": torch.from_numpy(np.stack(scores))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=Path, required=True)
+    parser.add_argument("--checkpoint", type=Path, help="an action-field checkpoint; omit for the heuristic's score")
+    parser.add_argument("--split", choices=("val", "all"), default="val")
+    args = parser.parse_args()
+    data = TrainingData(DataStore.open(args.store), TrainConfig())
+    states = np.unique(data.raw_scene)
+    if args.split == "val":
+        states = states[np.isin(data.scene_seed[states], data.val_seeds)]
+    net = load_checkpoint(args.checkpoint, kind="action_field")[0] if args.checkpoint else HeuristicScore()
+    if isinstance(net, HeuristicScore):
+        net.masks = data.mask[states]
+    r = ranking(net, data, states, batch=len(states))
+    print(f"{args.checkpoint or 'the heuristic'} on {r.states} {'held-out ' if args.split == 'val' else ''}states of {args.store}: "
+          f"best-scored pull within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
+          f"mean regret {r.regret:.4f}")
+
+
+if __name__ == "__main__":
+    main()
