@@ -10,6 +10,19 @@ import typer
 from robot_app.cli_options import VerticesOpt
 
 data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
+def _progress_bar(scenes: int, what: str):
+    """A bar of scenes done, with the labelled samples so far and their rate."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=scenes, unit="scene", dynamic_ncols=True)
+
+    def progress(n: int, samples: int, elapsed: float) -> None:
+        bar.update(n)
+        bar.set_postfix({what: samples, "per_s": f"{samples / max(elapsed, 1e-9):.2f}"})
+
+    return bar, progress
+
+
 @data_app.command("generate")
 def data_generate(
     out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
@@ -27,7 +40,6 @@ def data_generate(
     vertices: VerticesOpt = 400,
 ) -> None:
     """Generate labelled random pulls on crumpled garments (Zarr, appendable)."""
-    from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
     from robot_app.datagen import GenerationConfig, generate
@@ -41,12 +53,7 @@ def data_generate(
         vertices=vertices, image_width=width, image_height=height,
         outward_fraction=outward_fraction, outward_spread_deg=outward_spread_deg,
     )
-    bar = tqdm(total=scenes, unit="scene", dynamic_ncols=True)
-
-    def progress(n: int, samples: int, elapsed: float) -> None:
-        bar.update(n)
-        bar.set_postfix(samples=samples, per_s=f"{samples / max(elapsed, 1e-9):.2f}")
-
+    bar, progress = _progress_bar(scenes, "samples")
     store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,
                      ray_address=ray_address)
     bar.close()
@@ -68,7 +75,6 @@ def data_expert(
     vertices: VerticesOpt = 400,
 ) -> None:
     """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
-    from tqdm import tqdm
 
     from mock_hardware.garments import CATEGORIES
     from robot_app.expert_data import ExpertDataConfig, generate_expert
@@ -81,12 +87,7 @@ def data_expert(
         candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
         checkpoint=str(checkpoint) if checkpoint else None,
     )
-    bar = tqdm(total=seeds, unit="scene", dynamic_ncols=True)
-
-    def progress(n: int, pulls: int, elapsed: float) -> None:
-        bar.update(n)
-        bar.set_postfix(pulls=pulls, per_s=f"{pulls / max(elapsed, 1e-9):.2f}")
-
+    bar, progress = _progress_bar(seeds, "pulls")
     store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,
                             ray_address=ray_address)
     bar.close()

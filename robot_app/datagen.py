@@ -148,12 +148,17 @@ def _init_worker() -> None:
 
 
 def store_attrs(config: GenerationConfig) -> dict:
+    return cell_store_attrs({**asdict(config), "categories": list(config.categories)})
+
+
+def cell_store_attrs(generation: dict) -> dict:
+    """A store's attributes: how its samples were generated, and the cell, physics and camera that made them."""
     import mujoco
 
     from mock_hardware.physics import CELL_VERSION, DEFAULT_PHYSICS
 
     return {
-        "generation": {**asdict(config), "categories": list(config.categories)},
+        "generation": generation,
         "cell": {"version": CELL_VERSION},
         "physics": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PHYSICS).items()},
         "camera": asdict(SimCameraConfig()),

@@ -201,11 +201,8 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
 
 
 def store_attrs(config: ExpertDataConfig) -> dict:
-    import mujoco
-
-    from mock_hardware.physics import CELL_VERSION, DEFAULT_PHYSICS
-    from mock_hardware.scene import SimCameraConfig
     from policies.action_field import DEFAULT_CHECKPOINT
+    from robot_app.datagen import cell_store_attrs
 
     generation = asdict(config)
     generation["categories"] = list(config.categories)
@@ -214,16 +211,7 @@ def store_attrs(config: ExpertDataConfig) -> dict:
     weights = Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT
     generation["checkpoint_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()[:16]
     generation.pop("checkpoint")
-    return {
-        "generation": generation,
-        "cell": {"version": CELL_VERSION},
-        "physics": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PHYSICS).items()},
-        "camera": asdict(SimCameraConfig()),
-        "versions": {"mujoco": mujoco.__version__, "robot_app": "0.1.0"},
-        "categories": list(CATEGORIES),
-        "difficulties": list(DIFFICULTY_CODES),
-        "rollouts": list(ROLLOUTS),
-    }
+    return {**cell_store_attrs(generation), "rollouts": list(ROLLOUTS)}
 
 
 def _worker(args: tuple[int, ExpertDataConfig]) -> tuple[int, list[SceneRecord]]:
