@@ -167,12 +167,12 @@ def bench_backends(
     others = [("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino", precision="f32")),
               ("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino"))]
     if int8:
-        calibration = lambda: [scenes["rgb"][r].transpose(2, 0, 1) for r in train_rows]  # noqa: E731
-        from policies.action_field import ActionFieldPolicy as AF
-        from policies.checkpoint import load_checkpoint
         from policies.inference import make_runner
 
-        q = AF(load_checkpoint(weights, kind="action_field")[0], threads=1, checkpoint=weights)
+        def calibration() -> list[np.ndarray]:  # training images of the store, never the compared ones
+            return [scenes["rgb"][r].transpose(2, 0, 1) for r in train_rows]
+
+        q = ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="torch")
         q.runner = make_runner(q.net, "openvino", weights, 1, "int8", calibration)
         others.append(("openvino", q))
     typer.echo(f"{len(val)} {'held-out ' if split == 'val' else ''}images of {store}; chosen pull against torch fp32 "
