@@ -227,6 +227,9 @@ def label_summary(store: DataStore, first_scenes: int | None = None, label: str 
     values = samples[label][samples["scene"] < n]
     difficulty = scenes["difficulty"][:n]
     return {
+        "seeds": int(len(np.unique(scenes["seed"][:n]))),
+        "rollouts": {name: int(np.sum(scenes["rollout"][:n] == i)) for i, name in enumerate(ROLLOUTS)},
+        "steps": np.bincount(scenes["step"][:n].astype(int)).tolist() if n else [],
         "scenes": int(n),
         "pulls": int(len(values)),
         "hard_scenes": int(np.sum(difficulty == DIFFICULTY_CODES.index("hard"))),

@@ -96,7 +96,7 @@ def data_expert(
 
 @data_app.command("summary")
 def data_summary(
-    store: Annotated[Path, typer.Argument(help="Zarr store written by `robot-app data generate`.")],
+    store: Annotated[Path, typer.Argument(help="Zarr store written by `robot-app data generate` or `data expert`.")],
     first_scenes: Annotated[Optional[int], typer.Option(help="Only the store's first N scenes.")] = None,
 ) -> None:
     """Scenes, pulls and the distribution of their coverage gains, with the options the store was made with."""
@@ -107,5 +107,9 @@ def data_summary(
     typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard), {s['pulls']} labelled pulls")
     typer.echo(f"coverage gain: mean {s['mean']:+.4f}, sd {s['sd']:.4f}; {s['share_gain']:.0%} gain over 0.005, "
                f"{s['share_loss']:.0%} lose over 0.005")
+    if s["seeds"] != s["scenes"]:  # several labelled states a seed: say where they come from
+        rollouts = ", ".join(f"{name} {n}" for name, n in s["rollouts"].items() if n)
+        steps = ", ".join(str(n) for n in s["steps"])
+        typer.echo(f"{s['seeds']} seeds; labelled states by rollout: {rollouts}; by actions before them (0, 1, ...): {steps}")
     generation = dict(opened.attrs).get("generation", {})
     typer.echo("made with: " + ", ".join(f"{k}={v}" for k, v in generation.items()))
