@@ -10,6 +10,26 @@ import typer
 from robot_app.cli_options import VerticesOpt
 
 data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
+StoreOutOpt = Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")]
+StartSeedOpt = Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")]
+CategoriesOpt = Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")]
+HardFractionOpt = Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")]
+WorkersOpt = Annotated[int, typer.Option(help="Worker processes on this machine.")]
+RayAddressOpt = Annotated[Optional[str], typer.Option(
+    help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here "
+         "with --workers CPUs.")]
+
+
+def _categories(text: str) -> tuple[str, ...]:
+    from mock_hardware.garments import CATEGORIES
+
+    cats = CATEGORIES if text == "all" else tuple(c.strip() for c in text.split(","))
+    unknown = [c for c in cats if c not in CATEGORIES]
+    if unknown:
+        raise typer.BadParameter(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)} or 'all'")
+    return cats
+
+
 def _progress_bar(scenes: int, what: str):
     """A bar of scenes done, with the labelled samples so far and their rate."""
     from tqdm import tqdm
@@ -25,29 +45,25 @@ def _progress_bar(scenes: int, what: str):
 
 @data_app.command("generate")
 def data_generate(
-    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    out: StoreOutOpt,
     scenes: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
-    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
-    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    start_seed: StartSeedOpt = 0,
+    categories: CategoriesOpt = "long_sleeve",
     pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
-    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    hard_fraction: HardFractionOpt = 0.7,
     outward_fraction: Annotated[float, typer.Option(help="Share of pulls aimed within --outward-spread-deg of outward (centroid to start) instead of uniformly; 0 is the paper's uniform sampling.")] = 0.0,
     outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward pulls' direction range, degrees.")] = 60.0,
-    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 2,
-    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here with --workers CPUs.")] = None,
+    workers: WorkersOpt = 2,
+    ray_address: RayAddressOpt = None,
     width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
     height: Annotated[int, typer.Option(help="Policy image height, px.")] = 96,
     vertices: VerticesOpt = 400,
 ) -> None:
     """Generate labelled random pulls on crumpled garments (Zarr, appendable)."""
 
-    from mock_hardware.garments import CATEGORIES
     from robot_app.datagen import GenerationConfig, generate
 
-    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
-    unknown = [c for c in cats if c not in CATEGORIES]
-    if unknown:
-        raise typer.BadParameter(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)} or 'all'")
+    cats = _categories(categories)
     config = GenerationConfig(
         categories=cats, hard_fraction=hard_fraction, pulls_per_scene=pulls_per_scene,
         vertices=vertices, image_width=width, image_height=height,
@@ -62,25 +78,24 @@ def data_generate(
 
 @data_app.command("expert")
 def data_expert(
-    out: Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")],
+    out: StoreOutOpt,
     seeds: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
-    start_seed: Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")] = 0,
-    categories: Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")] = "long_sleeve",
+    start_seed: StartSeedOpt = 0,
+    categories: CategoriesOpt = "long_sleeve",
     oracle_fraction: Annotated[float, typer.Option(help="Share of scenes rolled out by the oracle (every state labelled); the rest by the action field (last state labelled).")] = 0.3,
     candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).")] = 12,
-    hard_fraction: Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")] = 0.7,
+    hard_fraction: HardFractionOpt = 0.7,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint that rolls out and proposes; default: the shipped one.")] = None,
-    workers: Annotated[int, typer.Option(help="Worker processes on this machine.")] = 1,
-    ray_address: Annotated[Optional[str], typer.Option(help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local'.")] = None,
+    workers: WorkersOpt = 1,
+    ray_address: RayAddressOpt = None,
     vertices: VerticesOpt = 400,
 ) -> None:
     """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
 
-    from mock_hardware.garments import CATEGORIES
     from robot_app.expert_data import ExpertDataConfig, generate_expert
     from robot_app.oracle import OracleConfig
 
-    cats = CATEGORIES if categories == "all" else tuple(c.strip() for c in categories.split(","))
+    cats = _categories(categories)
     per_source = max(candidates // 3, 1)  # a third from the network, a sixth from the heuristic, the rest uniform
     config = ExpertDataConfig(
         categories=cats, hard_fraction=hard_fraction, oracle_fraction=oracle_fraction, vertices=vertices,
