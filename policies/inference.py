@@ -16,6 +16,7 @@ dynamic shapes cost ~10 % on this network.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import os
 from collections.abc import Callable, Sequence
@@ -54,7 +55,9 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=1)
 def cpu_has_bf16() -> bool:
+    """Asked of the CPU plugin once per process (each ov.Core() costs a plugin load)."""
     import openvino as ov
 
     return "BF16" in ov.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
@@ -146,7 +149,8 @@ class OpenVINORunner:
         key = (x.shape, x.dtype.str)
         if key not in self._compiled:
             model = self._model(x.shape, x.dtype)
-            hint = "f32" if self.precision == "f32" else ("bf16" if cpu_has_bf16() else "f32")
+            # int8 keeps its non-quantised layers in bf16 where the CPU has it.
+            hint = "bf16" if self.precision in ("bf16", "int8") and cpu_has_bf16() else "f32"
             self._compiled[key] = self._core.compile_model(model, "CPU", {
                 "INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": self.threads,
                 "PERFORMANCE_HINT": "LATENCY"}).create_infer_request()
