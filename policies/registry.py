@@ -12,6 +12,8 @@ from pathlib import Path
 from drivers.errors import ConfigError
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
+# Smoothing (coverage) and alignment (IoU with a target); a learned policy has a checkpoint per task.
+TASKS = ("smooth", "align")
 
 
 @dataclass(frozen=True)
@@ -72,11 +74,51 @@ def network_kind_of(net) -> str:
     raise ConfigError(f"{type(net).__name__} is not a network robot-app can save")
 
 
-def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch"):
+def check_task(task: str) -> str:
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
+    return task
+
+
+def task_checkpoint(name: str, task: str) -> Path | None:
+    """The shipped checkpoint of policy ``name`` for ``task`` (None for the baselines without one)."""
+    kind = policy_kind(name)
+    if kind.network is None:
+        return None
+    suffix = "" if check_task(task) == "smooth" else "_align"
+    return CHECKPOINTS / f"{kind.network}{suffix}.pt"
+
+
+class FixedTargetPolicy:
+    """A learned policy trained for one target (the paper's pose): it is told the target and keeps it."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        self.name = policy.name
+        self.target = None
+
+    def set_target(self, target_mask) -> None:
+        self.target = target_mask
+
+    def act(self, frame, mask, k: int = 5):
+        return self.policy.act(frame, mask, k=k)
+
+    def __getattr__(self, attr):  # backend, network, ... of the wrapped policy
+        return getattr(self.policy, attr)
+
+
+def for_alignment(policy):
+    return policy if hasattr(policy, "set_target") else FixedTargetPolicy(policy)
+
+
+def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch",
+                task: str = "smooth"):
     """A policy that needs nothing but its checkpoint (the oracle is composed with a simulated cell in robot_app/)."""
     kind = policy_kind(name)
     if kind.simulated_only:
         raise ConfigError(f"{name} needs the simulated cell; build it with robot_app.trial_setup.make_policy")
+    if check_task(task) == "align":
+        return _alignment_policy(name, seed, checkpoint, backend)
     weights = Path(checkpoint) if checkpoint else kind.default_checkpoint
     if name == "heuristic":
         from policies.heuristic import HeuristicPolicy
@@ -93,3 +135,19 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
     from policies.spatial_action_map import load_sam_checkpoint
 
     return load_sam_checkpoint(weights, backend)
+
+
+def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: str):
+    if name == "heuristic":
+        from policies.align_heuristic import AlignHeuristicPolicy
+
+        return AlignHeuristicPolicy()
+    if name == "random":
+        from policies.align_heuristic import AlignRandomPolicy
+
+        return AlignRandomPolicy(seed)
+    weights = Path(checkpoint) if checkpoint else task_checkpoint(name, "align")
+    if not weights.exists():
+        raise ConfigError(f"no alignment checkpoint for {name} at {weights}; train one (docs/alignment.md) "
+                          "and pass it with --checkpoint, or use --policy heuristic")
+    return for_alignment(make_policy(name, seed, weights, backend))

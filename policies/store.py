@@ -10,6 +10,8 @@ Layout (one group):
   scenes/iou       (S,)         float32 IoU with the category's target mask
   scenes/step      (S,)         int8    actions taken since the crumple (0: a fresh crumple)
   scenes/rollout   (S,)         int8    index into ROLLOUTS: which policy took those actions
+  scenes/target    (S, H, W)    bool    the category's alignment target (paper's pose); stores made
+                                        before it lack it
   samples/scene    (N,)         int64   row in scenes/*
   samples/action   (N, 4)       float32 x_px, y_px, theta_rad, distance_px (policy image)
   samples/coverage_delta (N,)   float32 label for smoothing
@@ -17,6 +19,8 @@ Layout (one group):
   samples/slid_m   (N,)         float32 distance the tip actually slid
   samples/contact  (N,)         bool
   samples/proposer (N,)         int8    index into PROPOSERS: where the pull came from
+  samples/after_mask (N, H, W)  bool    optional: the garment mask after the pull, so that IoU labels
+                                        for any other target can be computed later
 A "scene" row is one labelled state; one crumple seed may give several
 (states along one rollout). Format 1 stores (no step, rollout, proposer)
 read as fresh crumples with random pulls.
@@ -78,6 +82,8 @@ class SceneRecord:
     samples: dict[str, np.ndarray] = field(default_factory=dict)  # keys of _SAMPLE_FIELDS but "scene"
     step: int = 0
     rollout: int = 0
+    target: np.ndarray | None = None  # (H, W) bool
+    after_masks: np.ndarray | None = None  # (n, H, W) bool, in stores made with after masks
 
 
 class DataStore:
@@ -87,7 +93,8 @@ class DataStore:
 
     # --- opening -------------------------------------------------------------
     @classmethod
-    def create_or_open(cls, path: Path, height: int, width: int, attrs: dict) -> "DataStore":
+    def create_or_open(cls, path: Path, height: int, width: int, attrs: dict,
+                       after_masks: bool = False) -> "DataStore":
         path = Path(path)
         if (path / "zarr.json").exists():
             store = cls.open(path, mode="a")
@@ -102,6 +109,9 @@ class DataStore:
         chunk = 64
         group.create_array("scenes/rgb", shape=(0, height, width, 3), chunks=(chunk, height, width, 3), dtype="uint8")
         group.create_array("scenes/mask", shape=(0, height, width), chunks=(chunk, height, width), dtype="bool")
+        group.create_array("scenes/target", shape=(0, height, width), chunks=(chunk, height, width), dtype="bool")
+        if after_masks:
+            group.create_array("samples/after_mask", shape=(0, height, width), chunks=(256, height, width), dtype="bool")
         for name, (tail, dtype) in _SCENE_FIELDS.items():
             group.create_array(f"scenes/{name}", shape=(0, *tail), chunks=(4096, *tail), dtype=dtype)
         for name, (tail, dtype) in _SAMPLE_FIELDS.items():
@@ -130,13 +140,21 @@ class DataStore:
     def format_version(self) -> int:
         return int(self.group.attrs.get("format_version"))
 
+    @property
+    def has_targets(self) -> bool:
+        return "scenes/target" in self.group
+
+    @property
+    def has_after_masks(self) -> bool:
+        return "samples/after_mask" in self.group
+
     def _truncate_to_committed(self) -> None:
         committed = self.committed
-        for name in ("rgb", "mask", *_SCENE_FIELDS):
+        for name in ("rgb", "mask", *_SCENE_FIELDS, *(["target"] if self.has_targets else [])):
             arr = self.group[f"scenes/{name}"]
             if arr.shape[0] != committed["scenes"]:
                 arr.resize((committed["scenes"], *arr.shape[1:]))
-        for name in _SAMPLE_FIELDS:
+        for name in (*_SAMPLE_FIELDS, *(["after_mask"] if self.has_after_masks else [])):
             arr = self.group[f"samples/{name}"]
             if arr.shape[0] != committed["samples"]:
                 arr.resize((committed["samples"], *arr.shape[1:]))
@@ -183,6 +201,13 @@ class DataStore:
             n = len(next(iter(scene.samples.values()))) if scene.samples else 0
             self.group["scenes/rgb"].append(scene.rgb[None])
             self.group["scenes/mask"].append(scene.mask[None])
+            if self.has_targets:
+                target = scene.target if scene.target is not None else np.zeros_like(scene.mask)
+                self.group["scenes/target"].append(target[None])
+            if self.has_after_masks:
+                if scene.after_masks is None or len(scene.after_masks) != n:
+                    raise ValueError("this store keeps the mask after every pull; the scene has none for its pulls")
+                self.group["samples/after_mask"].append(scene.after_masks.reshape(n, *scene.mask.shape))
             for name in _SCENE_FIELDS:
                 self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
             self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
@@ -217,7 +242,14 @@ class DataStore:
         if with_images:
             out["rgb"] = self.group["scenes/rgb"][:s]
             out["mask"] = self.group["scenes/mask"][:s]
+            if self.has_targets:
+                out["target"] = self.group["scenes/target"][:s]
         return out
+
+    def read_after_masks(self) -> np.ndarray:
+        if not self.has_after_masks:
+            raise ConfigError(f"{self.path} keeps no masks after its pulls; generate with --after-masks")
+        return self.group["samples/after_mask"][: self.n_samples]
 
 
 def label_summary(store: DataStore, first_scenes: int | None = None, label: str = "coverage_delta") -> dict:

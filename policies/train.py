@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from drivers.errors import ConfigError
-from policies.augment import augment
+from policies.augment import augment, mirror_top_bottom
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import LossWeights, action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
@@ -74,6 +74,14 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.data_fraction <= 1.0:
             raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
+        if self.label not in ("coverage_delta", "iou_delta"):
+            raise ConfigError(f"unknown label {self.label!r}; use coverage_delta (smoothing) or iou_delta (alignment)")
+
+    @property
+    def alignment(self) -> bool:
+        """Trained for one target pose: only the top-bottom mirror keeps a pull's IoU label (the target,
+        neck to the image's right, is its own mirror image top to bottom); turns and left-right mirrors do not."""
+        return self.label == "iou_delta"
 
 
 def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
@@ -120,8 +128,17 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(rgb.astype(np.float32) * gains, 0, 255)
 
 
-def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """The scenes and samples of several stores as one (each sample's scene index shifted)."""
+# Target masks of a store's scenes that were made before stores kept them: (seeds, categories, (H, W)) -> (S, H, W).
+TargetProvider = Callable[[np.ndarray, np.ndarray, tuple[int, int]], np.ndarray]
+
+
+def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | None = None
+                ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The scenes and samples of several stores as one (each sample's scene index shifted).
+
+    Target masks: a store without them gets them from ``target_provider``; without one, a mix of stores
+    with and without targets reads as having none.
+    """
     shapes = {store.image_shape for store in stores}
     if len(shapes) > 1:
         raise ConfigError(f"the stores hold images of different sizes {sorted(shapes)}; train on stores of one resolution")
@@ -130,6 +147,12 @@ def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dic
         raise ConfigError(f"the stores were made on different simulated cells (versions {cells}): their scenes do not "
                           "share one physics; train on stores of one cell (`cell.version` in each store's zarr.json)")
     parts = [(store.read_scenes(), store.read_samples()) for store in stores]
+    for store, (scenes, _) in zip(stores, parts):
+        if "target" not in scenes and target_provider is not None:
+            scenes["target"] = target_provider(scenes["seed"], scenes["category"], store.image_shape)
+    if not all("target" in scenes for scenes, _ in parts):
+        for scenes, _ in parts:
+            scenes.pop("target", None)
     # One store may hold several states of one seed (a rollout); two stores must not share a seed.
     seeds = np.concatenate([np.unique(scenes["seed"]) for scenes, _ in parts])
     if len(np.unique(seeds)) < len(seeds):
@@ -145,10 +168,17 @@ def read_stores(stores: Sequence[DataStore]) -> tuple[dict[str, np.ndarray], dic
 class TrainingData:
     """Everything in memory: the stores' images are small (128x96)."""
 
-    def __init__(self, store: DataStore | Sequence[DataStore], config: TrainConfig) -> None:
-        scenes, samples = read_stores([store] if isinstance(store, DataStore) else list(store))
+    def __init__(self, store: DataStore | Sequence[DataStore], config: TrainConfig,
+                 target_provider: TargetProvider | None = None) -> None:
+        stores = [store] if isinstance(store, DataStore) else list(store)
+        if config.loss.lambda_s > 0 and target_provider is None and not all(s.has_targets for s in stores):
+            raise ConfigError("the shape loss (lambda_s > 0) needs each scene's target mask; these stores were made "
+                              "before they kept one: train with `robot-app train` (it draws them from the scenes' "
+                              "seeds) or generate alignment data (docs/alignment.md)")
+        scenes, samples = read_stores(stores, target_provider if config.loss.lambda_s > 0 else None)
         self.rgb = scenes["rgb"]
         self.mask = scenes["mask"]
+        self.target = scenes.get("target")  # (S, H, W) bool, or None
         self.scene_seed = scenes["seed"]
         if config.data_fraction < 1.0:
             samples = first_seeds(scenes["seed"], samples, config.data_fraction)
@@ -173,50 +203,64 @@ class TrainingData:
         cuts = np.flatnonzero(np.diff(self.scene[order])) + 1
         return np.split(order, cuts) if len(order) else []
 
+    def _augmented(self, scene: int, action: np.ndarray, rng: np.random.Generator | None, rotations: bool,
+                   alignment: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        rgb, mask = self.rgb[scene], self.mask[scene]
+        target = self.target[scene] if self.target is not None else None
+        if rng is None:
+            return rgb, mask, action, target
+        if alignment:
+            if rng.random() < 0.5:
+                rgb, mask, action = mirror_top_bottom(rgb, mask, action)
+                target = target[::-1] if target is not None else None
+        else:
+            rgb, mask, action = augment(rgb, mask, action, rng, rotations)
+        rgb = colour_jitter(rgb[None], rng)[0]
+        return (np.ascontiguousarray(rgb), np.ascontiguousarray(mask), action,
+                np.ascontiguousarray(target) if target is not None else None)
+
     def scene_batch(self, groups: list[np.ndarray], rng: np.random.Generator | None, score_scale: float,
-                    rotations: bool = True) -> dict[str, torch.Tensor]:
+                    rotations: bool = True, alignment: bool = False) -> dict[str, torch.Tensor]:
         """One augmented copy of each group's image, and every pull of it.
 
         ``image`` maps each pull to its image, so the network runs once per
         image and its maps are gathered per pull; the labels' geometry
         follows that image's own mirror and turn.
         """
-        rgbs, masks, actions, labels, image = [], [], [], [], []
+        rgbs, masks, targets, actions, labels, image = [], [], [], [], [], []
         for j, g in enumerate(groups):
             scene = int(self.scene[g[0]])
-            rgb, mask, action = self.rgb[scene], self.mask[scene], self.action[g].copy()
-            if rng is not None:
-                rgb, mask, action = augment(rgb, mask, action, rng, rotations)
-                rgb = colour_jitter(rgb[None], rng)[0]
+            rgb, mask, action, target = self._augmented(scene, self.action[g].copy(), rng, rotations, alignment)
             rgbs.append(rgb)
             masks.append(mask)
+            targets.append(target)
             actions.append(action)
             labels.append(self.label[g] * score_scale)
             image.append(np.full(len(g), j))
         image_idx = torch.from_numpy(np.concatenate(image))
-        return {
+        out = {
             "rgb": torch.from_numpy(np.stack(rgbs).astype(np.float32)).permute(0, 3, 1, 2),
             "mask": torch.from_numpy(np.stack(masks))[image_idx],
             "action": torch.from_numpy(np.concatenate(actions).astype(np.float32)),
             "label": torch.from_numpy(np.concatenate(labels).astype(np.float32)),
             "image": image_idx,
         }
+        if self.target is not None:
+            out["target"] = torch.from_numpy(np.stack(targets))[image_idx]
+        return out
 
     def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float,
-              rotations: bool = True) -> dict[str, torch.Tensor]:
-        rgb = self.rgb[self.scene[idx]].copy()
-        mask = self.mask[self.scene[idx]].copy()
-        action = self.action[idx].copy()
-        if rng is not None:
-            for i in range(len(idx)):
-                rgb[i], mask[i], action[i] = augment(rgb[i], mask[i], action[i], rng, rotations)
-            rgb = colour_jitter(rgb, rng)
-        return {
-            "rgb": torch.from_numpy(np.ascontiguousarray(rgb)).permute(0, 3, 1, 2).float(),
-            "mask": torch.from_numpy(np.ascontiguousarray(mask)),
-            "action": torch.from_numpy(action),
+              rotations: bool = True, alignment: bool = False) -> dict[str, torch.Tensor]:
+        parts = [self._augmented(int(self.scene[i]), self.action[i].copy(), rng, rotations, alignment) for i in idx]
+        out = {
+            "rgb": torch.from_numpy(np.stack([p[0] for p in parts]).astype(np.float32)).permute(0, 3, 1, 2),
+            "mask": torch.from_numpy(np.stack([p[1] for p in parts])),
+            "action": torch.from_numpy(np.stack([p[2] for p in parts]).astype(np.float32)),
             "label": torch.from_numpy(self.label[idx] * score_scale),
         }
+        if self.target is not None:
+            out["target"] = torch.from_numpy(np.stack([p[3] for p in parts]))
+        return out
 
 
 @dataclass(frozen=True)
@@ -277,9 +321,10 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
         chosen = order[start : start + config.batch_size]
         aug_rng = rng if training else None
         if grouped:
-            b = data.scene_batch([units[i] for i in chosen], aug_rng, config.score_scale, config.rotations)
+            b = data.scene_batch([units[i] for i in chosen], aug_rng, config.score_scale, config.rotations,
+                                 config.alignment)
         else:
-            b = data.batch(np.asarray(units)[chosen], aug_rng, config.score_scale, config.rotations)
+            b = data.batch(np.asarray(units)[chosen], aug_rng, config.score_scale, config.rotations, config.alignment)
         device = next(net.parameters()).device
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
@@ -290,7 +335,8 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
                 out = net(b["rgb"])
                 if grouped:
                     out = {k: v[b["image"]] for k, v in out.items()}
-                terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss)
+                terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss,
+                                          b.get("target"))
         if training:
             optimizer.zero_grad()
             terms["total"].backward()
@@ -310,6 +356,7 @@ def train(
     resume: bool = True,
     progress: Callable[[str], None] = print,
     init_from: Path | None = None,
+    target_provider: TargetProvider | None = None,
 ) -> Path:
     """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint.
 
@@ -325,7 +372,7 @@ def train(
     store_paths = [Path(store_path)] if isinstance(store_path, (str, Path)) else [Path(p) for p in store_path]
     stores = [DataStore.open(path) for path in store_paths]
     h, w = stores[0].image_shape
-    data = TrainingData(stores, config)
+    data = TrainingData(stores, config, target_provider)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     last = out_dir / "last.pt"

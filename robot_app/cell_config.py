@@ -19,6 +19,8 @@ Relative paths are relative to the TOML file.
 
 from __future__ import annotations
 
+import numpy as np
+
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,8 +109,13 @@ class RealCellConfig:
         return build_config(URConfig, values, f"{self.path} [arm]")
 
 
-def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_area_m2: float, echo=print):
-    """Connect the real camera and arm, check the calibration belongs to them, and wire a trial."""
+def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_area_m2: float, echo=print,
+                      alignment_target=None):
+    """Connect the real camera and arm, check the calibration belongs to them, and wire a trial.
+
+    ``alignment_target(intrinsics, T_base_camera, camera_height_m, table_z_m)`` gives an alignment trial's target mask
+    and its description once the calibration is read; a target that does not fit disconnects before any move.
+    """
     from robot_app.oracle import OracleRequest, refuse_on_real_cell
 
     if isinstance(policy, OracleRequest):
@@ -133,5 +140,18 @@ def real_trial_runner(cell: RealCellConfig, policy, folder: Path, config, flat_a
         raise ConfigError("run-trial needs the camera fixed above the table (an eye-to-hand calibration)")
     metadata = {"cell": "real", "config": str(cell.path), "calibration": str(cell.calibration_file),
                 "calibrated_utc": calibration.created_utc}
-    return TrialRunner(camera, arm, policy, lambda frame: segment(frame, background), calibration.mapper(),
-                       flat_area_m2, folder, config, metadata, echo=echo)
+    mapper = calibration.mapper()
+    target = None
+    if alignment_target is not None:
+        try:
+            intr = camera.intrinsics
+            centre = mapper.pixel_to_table(intr.cx, intr.cy)  # the table under the optical axis
+            height_m = float(np.linalg.norm(mapper.T_base_camera[:3, 3] - centre))
+            target, described = alignment_target(intr, mapper.T_base_camera, height_m, float(centre[2]))
+        except Exception:
+            arm.disconnect()
+            camera.disconnect()
+            raise
+        metadata.update(task="align", **described)
+    return TrialRunner(camera, arm, policy, lambda frame: segment(frame, background), mapper,
+                       flat_area_m2, folder, config, metadata, echo=echo, target_mask=target)

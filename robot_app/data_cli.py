@@ -52,7 +52,10 @@ def data_generate(
     pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
     hard_fraction: HardFractionOpt = 0.7,
     outward_fraction: Annotated[float, typer.Option(help="Share of pulls aimed within --outward-spread-deg of outward (centroid to start) instead of uniformly; 0 is the paper's uniform sampling.")] = 0.0,
-    outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward pulls' direction range, degrees.")] = 60.0,
+    outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward (and target-aimed) pulls' direction range, degrees.")] = 60.0,
+    flat_fraction: Annotated[float, typer.Option(help="Alignment data: share of scenes laid flat in a random pose (the rest not hard are easy).")] = 0.0,
+    target_fraction: Annotated[float, typer.Option(help="Alignment data: share of pulls aimed within --outward-spread-deg of the target's centre.")] = 0.0,
+    after_masks: Annotated[bool, typer.Option(help="Keep the garment mask after every pull (IoU labels for any target, later).")] = False,
     workers: WorkersOpt = 2,
     ray_address: RayAddressOpt = None,
     width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
@@ -68,6 +71,7 @@ def data_generate(
         categories=cats, hard_fraction=hard_fraction, pulls_per_scene=pulls_per_scene,
         vertices=vertices, image_width=width, image_height=height,
         outward_fraction=outward_fraction, outward_spread_deg=outward_spread_deg,
+        flat_fraction=flat_fraction, target_fraction=target_fraction, after_masks=after_masks,
     )
     bar, progress = _progress_bar(scenes, "samples")
     store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,

@@ -51,10 +51,21 @@ class GenerationConfig:
     # simulator's time on pulls that teach it little (README, "Data").
     outward_fraction: float = 0.0
     outward_spread_deg: float = 60.0
+    # Alignment data: a share of scenes laid flat (in a random pose, as every crumple ends), a share
+    # of pulls aimed within outward_spread_deg of the target's centre (so some move the whole garment
+    # towards it), and the mask after every pull (IoU labels for other targets, computed later).
+    flat_fraction: float = 0.0
+    target_fraction: float = 0.0
+    after_masks: bool = False
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.outward_fraction <= 1.0:
-            raise ConfigError(f"outward_fraction {self.outward_fraction} is not a share; give 0 to 1")
+        for name in ("outward_fraction", "target_fraction", "hard_fraction", "flat_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} {getattr(self, name)} is not a share; give 0 to 1")
+        if self.hard_fraction + self.flat_fraction > 1.0:
+            raise ConfigError(f"hard ({self.hard_fraction}) and flat ({self.flat_fraction}) scenes are more than all")
+        if self.outward_fraction + self.target_fraction > 1.0:
+            raise ConfigError("outward and target-aimed pulls are more than all pulls")
         if not 0.0 < self.outward_spread_deg <= 180.0:
             raise ConfigError(f"outward_spread_deg {self.outward_spread_deg} must lie in (0, 180]")
 
@@ -63,17 +74,27 @@ def scene_plan(seed: int, config: GenerationConfig) -> tuple[str, str]:
     """Category and difficulty of a scene, from its seed alone."""
     rng = np.random.default_rng([seed, 7])
     category = config.categories[int(rng.integers(len(config.categories)))]
-    difficulty = "hard" if rng.random() < config.hard_fraction else "easy"
-    return category, difficulty
+    draw = rng.random()
+    if draw < config.hard_fraction:
+        return category, "hard"
+    return category, "flat" if draw < config.hard_fraction + config.flat_fraction else "easy"
 
 
-def pull_direction(rng: np.random.Generator, outward_px: np.ndarray, config: GenerationConfig) -> float:
-    """A pull's image angle: uniform, or with probability ``outward_fraction`` near outward."""
-    if config.outward_fraction == 0.0:
-        return float(rng.uniform(-np.pi, np.pi))  # the paper's sampling, and the same draws as before the option
-    if rng.random() < config.outward_fraction and np.any(outward_px):
+def pull_direction(rng: np.random.Generator, outward_px: np.ndarray, config: GenerationConfig,
+                   to_target_px: np.ndarray | None = None) -> float:
+    """A pull's image angle: uniform, or with probability ``outward_fraction`` near outward
+    (``target_fraction``: near the direction to the target's centre)."""
+    if config.outward_fraction == 0.0 and config.target_fraction == 0.0:
+        return float(rng.uniform(-np.pi, np.pi))  # the paper's sampling, and the same draws as before the options
+    draw = rng.random()
+    aim = None
+    if draw < config.outward_fraction:
+        aim = outward_px
+    elif draw < config.outward_fraction + config.target_fraction:
+        aim = to_target_px
+    if aim is not None and np.any(aim):
         spread = np.radians(config.outward_spread_deg)
-        angle = np.arctan2(outward_px[1], outward_px[0]) + rng.uniform(-spread, spread)
+        angle = np.arctan2(aim[1], aim[0]) + rng.uniform(-spread, spread)
         return float(np.angle(np.exp(1j * angle)))  # wrapped to (-pi, pi]
     return float(rng.uniform(-np.pi, np.pi))
 
@@ -100,6 +121,9 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
             cov0, iou0 = cell.coverage(), iou(mask, target)
             ys, xs = np.nonzero(mask)
             centroid = np.array([xs.mean(), ys.mean()])
+            ty, tx = np.nonzero(target)
+            target_centre = np.array([tx.mean(), ty.mean()])
+            after_masks = []
             d_lo, d_hi = spec.d_range_px
             m_per_px = spec.metres_per_px(camera.intrinsics(), camera.height_m)
             rows: dict[str, list] = {k: [] for k in ("action", "coverage_delta", "iou_delta", "slid_m", "contact")}
@@ -108,7 +132,8 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                 pick = int(rng.integers(len(xs)))
                 # Sub-pixel start inside the chosen pixel.
                 x_px, y_px = xs[pick] + rng.uniform(-0.5, 0.5), ys[pick] + rng.uniform(-0.5, 0.5)
-                theta = pull_direction(rng, np.array([x_px, y_px]) - centroid, config)
+                start_px = np.array([x_px, y_px])
+                theta = pull_direction(rng, start_px - centroid, config, target_centre - start_px)
                 d_px = float(rng.uniform(d_lo, d_hi))
                 start = pixel_to_table(x_px, y_px, intr, T_base_camera)
                 # Image theta (y down) to table theta (y up): mirror the angle.
@@ -122,6 +147,8 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                 rows["iou_delta"].append(iou(after_mask, target) - iou0)
                 rows["slid_m"].append(result.distance_slid_m)
                 rows["contact"].append(result.contact_made)
+                if config.after_masks:
+                    after_masks.append(after_mask)
     except SimulationError:
         return None
     return SceneRecord(
@@ -133,7 +160,22 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
         coverage=cov0,
         iou=iou0,
         samples={k: np.asarray(v) for k, v in rows.items()},
+        target=target,
+        after_masks=np.array(after_masks, bool).reshape(-1, *mask.shape) if config.after_masks else None,
     )
+
+
+def scene_targets(seeds: np.ndarray, categories: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The paper-pose target masks of scenes by their seeds (a seed fixes the garment's size), at ``shape``:
+    for stores made before they kept them. Every generator builds its garment as ``catalogue_outline(category,
+    seed=seed)`` under the default camera."""
+    h, w = shape
+    camera = SimCameraConfig()
+    intr = PolicyImageSpec(w, h).intrinsics(camera.intrinsics())
+    out = np.zeros((len(seeds), h, w), bool)
+    for i, (seed, category) in enumerate(zip(seeds, categories)):
+        out[i] = target_mask(catalogue_outline(CATEGORIES[int(category)], seed=int(seed)), intr, camera.T_world_camera())
+    return out
 
 
 def _worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
@@ -171,7 +213,8 @@ def cell_store_attrs(generation: dict) -> dict:
 # What a store's samples depend on; one store holds samples of one of each.
 _GENERATION_SECTIONS = ("generation", "cell", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
-_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0},
+_BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0, "flat_fraction": 0.0,
+                                  "target_fraction": 0.0, "after_masks": False},
                    "cell": {"version": UNRECORDED_CELL_VERSION}}
 
 
@@ -252,7 +295,9 @@ def generate(
     seeds = list(seeds)
     check_split(seeds, "train")
     attrs = store_attrs(config)
-    store = DataStore.create_or_open(out, config.image_height, config.image_width, attrs)
+    store = DataStore.create_or_open(out, config.image_height, config.image_width, attrs, config.after_masks)
+    if config.after_masks and not store.has_after_masks:
+        raise ConfigError(f"{out} keeps no masks after its pulls; --after-masks needs a new --out")
     check_same_generation(out, store.attrs, attrs)
     done = store.scene_seeds()
     todo = [s for s in seeds if s not in done]

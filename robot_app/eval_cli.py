@@ -25,8 +25,9 @@ def eval_cmd(
     difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
     scenes: Annotated[int, typer.Option(help="Scenes per category and difficulty.")] = 30,
     first_seed: Annotated[int, typer.Option(help="First scene seed (evaluation seeds start at 1,000,000).")] = 1_000_000,
-    max_actions: Annotated[int, typer.Option(help="Actions per trial at most.")] = 10,
-    plateau_actions: Annotated[int, typer.Option(help="Stop a trial after this many actions without gain (0: never).")] = 3,
+    task: Annotated[str, typer.Option(help="smooth (coverage tables) or align (IoU with the paper's target pose after 10 and 36 actions).")] = "smooth",
+    max_actions: Annotated[Optional[int], typer.Option(help="Actions per trial at most (default 10; 36 for --task align).", min=1)] = None,
+    plateau_actions: Annotated[Optional[int], typer.Option(help="Stop a trial after this many actions without gain (0: never; default 3, 10 for --task align).", min=0)] = None,
     repeat_radius_px: Annotated[float, typer.Option(help="A pull that gained nothing is tried again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
@@ -41,7 +42,7 @@ def eval_cmd(
 
     from mock_hardware.garments import CATEGORIES
     from policies.inference import resolve_backend
-    from policies.registry import learned
+    from policies.registry import check_task, learned
     from robot_app.evaluation import (
         EvalConfig,
         checkpoint_path,
@@ -52,7 +53,13 @@ def eval_cmd(
     )
     from robot_app.trial_setup import POLICIES, make_policy
 
+    align = check_task(task) == "align"
+    if max_actions is None:
+        max_actions = 36 if align else 10
+    if plateau_actions is None:
+        plateau_actions = 10 if align else 3
     config = EvalConfig(
+        task=task,
         policies=_names(policies, POLICIES, "policy"),
         categories=_names(categories, tuple(CATEGORIES), "category"),
         difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
@@ -63,7 +70,7 @@ def eval_cmd(
         backend=resolve_backend(backend),
     )
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
-        make_policy(name, 0, checkpoint_path(name, config), config.backend)
+        make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task)
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:
@@ -72,8 +79,14 @@ def eval_cmd(
 
     rows = evaluate(out, config, progress, replace=replace)
     bar.close()
-    written = write_reports(out, rows, config)
-    typer.echo(markdown_table(summarize(rows, config), config))
+    if align:
+        from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
+
+        written = write_alignment_reports(out, rows, config)
+        typer.echo(alignment_table(summarize_alignment(rows, config), config))
+    else:
+        written = write_reports(out, rows, config)
+        typer.echo(markdown_table(summarize(rows, config), config))
     typer.echo("wrote " + ", ".join(str(p) for p in written))
 
 
@@ -81,7 +94,7 @@ def compare_cmd(
     a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/expert:action_field")],
     b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/cell3:heuristic")],
 ) -> None:
-    """Paired final coverage of two policies over the scenes both ran (two folders of the same simulated cell)."""
+    """Paired final coverage (final IoU for alignment folders) of two policies over the scenes both ran."""
     import json
 
     from robot_app.evaluation import paired_final_coverage, read_results
@@ -92,14 +105,18 @@ def compare_cmd(
         if not folder or not policy:
             raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
         config = Path(folder) / "config.json"
-        cell = json.loads(config.read_text()).get("cell_version") if config.exists() else None
-        sides.append((read_results(Path(folder)), policy, cell))
+        settings = json.loads(config.read_text()) if config.exists() else {}
+        sides.append((read_results(Path(folder)), policy, settings.get("cell_version"), settings.get("task", "smooth")))
     if sides[0][2] != sides[1][2]:
         raise ConfigError(f"{a} and {b} ran on different simulated cells ({sides[0][2]} and {sides[1][2]}): "
                           "their scenes differ")
-    rows = paired_final_coverage(sides[0][0], sides[0][1], sides[1][0], sides[1][1])
+    if sides[0][3] != sides[1][3]:
+        raise ConfigError(f"{a} is a {sides[0][3]} folder and {b} a {sides[1][3]} one: compare folders of one task")
+    metric = "ious" if sides[0][3] == "align" else "coverages"
+    rows = paired_final_coverage(sides[0][0], sides[0][1], sides[1][0], sides[1][1], metric)
     if not rows:
         raise ConfigError(f"{a} and {b} share no finished scene")
+    typer.echo(f"final {'IoU' if metric == 'ious' else 'coverage'}")
     typer.echo(f"| task | scenes | {a} | {b} | paired difference |")
     typer.echo("| --- | --- | --- | --- | --- |")
     for r in rows:

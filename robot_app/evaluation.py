@@ -47,6 +47,8 @@ class EvalConfig:
     workers: int = 2
     # Runtime of the learned policies (policies/inference.py); bf16 can move a decision.
     backend: str = "torch"
+    # "smooth" (coverage) or "align" (IoU with the paper's target pose; policies/targets.py).
+    task: str = "smooth"
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
@@ -71,25 +73,26 @@ def read_results(out: Path) -> list[dict]:
     return rows
 
 
-_POLICIES: dict[str, object] = {}
+_POLICIES: dict[tuple[str, str], object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version",
-                 "backend")
+                 "backend", "task")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION, "backend": "torch"}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION, "backend": "torch",
+                   "task": "smooth"}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
     """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
-    from policies.registry import policy_kind
+    from policies.registry import policy_kind, task_checkpoint
 
     kind = policy_kind(name)
     if kind.network == "action_field":
-        return Path(config.checkpoint) if config.checkpoint else kind.default_checkpoint
+        return Path(config.checkpoint) if config.checkpoint else task_checkpoint(name, config.task)
     if kind.network == "spatial_action_map":
-        return Path(config.sam_checkpoint) if config.sam_checkpoint else kind.default_checkpoint
+        return Path(config.sam_checkpoint) if config.sam_checkpoint else task_checkpoint(name, config.task)
     return None
 
 
@@ -182,10 +185,11 @@ def _policy(name: str, seed: int, config: EvalConfig):
     from robot_app.trial_setup import make_policy
 
     if name == "random":
-        return make_policy(name, seed)  # its own stream per scene, reproducible
-    if name not in _POLICIES:
-        _POLICIES[name] = make_policy(name, seed, checkpoint_path(name, config), config.backend)
-    return _POLICIES[name]
+        return make_policy(name, seed, task=config.task)  # its own stream per scene, reproducible
+    key = (name, config.task)
+    if key not in _POLICIES:
+        _POLICIES[key] = make_policy(name, seed, checkpoint_path(name, config), config.backend, config.task)
+    return _POLICIES[key]
 
 
 def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ...], out: Path) -> list[dict]:
@@ -199,9 +203,12 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     category, difficulty, seed = job
     cell = make_sim_cell(category, None, difficulty, seed, config.vertices)
     start = cell.snapshot()
-    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices)
-    stop = StopRule(max_actions=config.max_actions, plateau_epsilon=config.plateau_epsilon,
-                    plateau_actions=config.plateau_actions, target_coverage=0.98)
+    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task)
+    if config.task == "align":
+        stop = StopRule.for_alignment(config.max_actions, config.plateau_epsilon, config.plateau_actions)
+    else:
+        stop = StopRule(max_actions=config.max_actions, plateau_epsilon=config.plateau_epsilon,
+                        plateau_actions=config.plateau_actions, target_value=0.98)
     rows = []
     for name in todo:
         cell.restore(start)
@@ -217,7 +224,7 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
             continue
         decision_ms = [t["policy"] for t in result.timings_ms if "policy" in t]
         rows.append({**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
-                     "decision_ms": decision_ms})
+                     "decision_ms": decision_ms, **({"ious": result.ious} if result.ious else {})})
     return rows
 
 
@@ -487,15 +494,17 @@ class PairedDifference:
     se: float
 
 
-def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict], policy_b: str) -> list[PairedDifference]:
-    """Final coverage of two policies over the scenes both finished, by category and difficulty.
+def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict], policy_b: str,
+                          metric: str = "coverages") -> list[PairedDifference]:
+    """Final coverage (``metric="ious"``: final IoU) of two policies over the scenes both finished,
+    by category and difficulty.
 
     The rows may come from two folders: a scene is (category, difficulty, seed) on the
     cell both folders name, so the same seed is the same crumpled state.
     """
     def finals(rows: list[dict], policy: str) -> dict[tuple, float]:
-        return {(r["category"], r["difficulty"], r["seed"]): r["coverages"][-1]
-                for r in rows if r["policy"] == policy and "coverages" in r}
+        return {(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
+                for r in rows if r["policy"] == policy and metric in r}
 
     a, b = finals(rows_a, policy_a), finals(rows_b, policy_b)
     out = []

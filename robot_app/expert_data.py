@@ -188,7 +188,7 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
     return SceneRecord(
         rgb=spec.resize_rgb(rgb), mask=small_mask, seed=seed, category=CATEGORIES.index(plan.category),
         difficulty=DIFFICULTY_CODES.index(plan.difficulty), coverage=cell.coverage(), iou=iou_now,
-        step=step, rollout=ROLLOUTS.index(plan.rollout) if step else ROLLOUTS.index("none"),
+        step=step, rollout=ROLLOUTS.index(plan.rollout) if step else ROLLOUTS.index("none"), target=target,
         samples={
             "action": np.array([_to_policy_pixels(o.action, scale) for o in outcomes], np.float32).reshape(-1, 4),
             "coverage_delta": np.array([o.coverage_delta for o in outcomes], np.float32),

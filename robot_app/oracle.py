@@ -14,7 +14,7 @@ It exists on the simulated cell only: a real garment cannot be put back.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -58,19 +58,26 @@ class Outcome:
     after: CellSnapshot
     command: PullCommand
     result: PullResult
+    gain: float = 0.0  # change of the trier's objective: coverage, or IoU with an alignment target
+
+
+Objective = Callable[[], float]
 
 
 class PullTrier:
     """Tries pulls on the simulated cell from its current state and puts it back."""
 
-    def __init__(self, cell: SimCell, arm: "OracleArm", mapper: TableMapper, press_force_n: float) -> None:
+    def __init__(self, cell: SimCell, arm: "OracleArm", mapper: TableMapper, press_force_n: float,
+                 objective: Objective | None = None) -> None:
         self.cell, self.arm, self.mapper = cell, arm, mapper
         self.press_force_n = press_force_n
+        self.objective = objective or cell.coverage  # what each tried pull is ranked by
 
     def try_all(self, proposals: Sequence[tuple[PullAction, int]]) -> list[Outcome]:
         """Each proposal run from the same state; refused ones (off the table, unreachable) are left out."""
         before = self.cell.snapshot()
         coverage_before = self.cell.coverage()
+        objective_before = coverage_before if self.objective == self.cell.coverage else self.objective()
         outcomes = []
         for action, proposer in proposals:
             # Every try starts from the restored state, the first too: a restored state is not bit-for-bit
@@ -82,8 +89,9 @@ class PullTrier:
             except (CalibrationError, SafetyError):
                 self.cell.restore(before)
                 continue
-            outcomes.append(Outcome(action, proposer, self.cell.coverage() - coverage_before,
-                                    self.cell.snapshot(), command, result))
+            coverage_delta = self.cell.coverage() - coverage_before
+            gain = coverage_delta if self.objective == self.cell.coverage else self.objective() - objective_before
+            outcomes.append(Outcome(action, proposer, coverage_delta, self.cell.snapshot(), command, result, gain))
             self.cell.restore(before)
         return outcomes
 
@@ -114,6 +122,14 @@ class Proposer:
         self.action_field, self.heuristic = action_field, heuristic
         self.d_range_px = d_range_px
         self.rng = np.random.default_rng([config.seed, 23])
+
+    def set_target(self, target_mask: np.ndarray) -> None:
+        for policy in (self.action_field, self.heuristic):
+            if policy is not None:
+                set_target = getattr(policy, "set_target", None)
+                if set_target is None:
+                    raise PolicyError(f"the oracle's proposer {policy.name} cannot align to a target")
+                set_target(target_mask)
 
     def reseed(self, seed: int) -> None:
         self.rng = np.random.default_rng([self.config.seed, seed, 23])
@@ -172,15 +188,27 @@ def _same_command(a: PullCommand, b: PullCommand) -> bool:
 
 
 class OraclePolicy:
-    """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches."""
+    """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches,
+    or, once given an alignment target, by the true IoU with it."""
 
     name = "oracle"
 
     def __init__(self, cell: SimCell, arm: OracleArm, mapper: TableMapper, proposer: Proposer,
-                 press_force_n: float) -> None:
+                 press_force_n: float, true_mask: Callable[[], np.ndarray] | None = None) -> None:
         self.arm, self.proposer = arm, proposer
         self.trier = PullTrier(cell, arm, mapper, press_force_n)
+        self.true_mask = true_mask  # the simulator's garment mask in camera pixels, for alignment
         self.last_outcomes: list[Outcome] = []
+
+    def set_target(self, target_mask: np.ndarray) -> None:
+        """Rank by the true IoU with ``target_mask``; the proposers align too."""
+        from policies.targets import iou
+
+        if self.true_mask is None:
+            raise PolicyError("this oracle was bound without the camera's true mask; it cannot measure IoU")
+        true_mask = self.true_mask
+        self.trier.objective = lambda: iou(true_mask(), target_mask)
+        self.proposer.set_target(target_mask)
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         t0 = time.perf_counter()
@@ -189,10 +217,10 @@ class OraclePolicy:
         outcomes = self.trier.try_all(self.proposer.proposals(frame, mask))
         if not outcomes:
             raise PolicyError("the oracle could execute none of its candidate pulls")
-        outcomes.sort(key=lambda o: o.coverage_delta, reverse=True)
+        outcomes.sort(key=lambda o: o.gain, reverse=True)
         self.last_outcomes = outcomes
         self.arm.tried = list(outcomes)
-        ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, o.coverage_delta)
+        ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, o.gain)
                   for o in outcomes]
         return PolicyDecision(ranked[0], ranked[: max(k, 1)], None, time.perf_counter() - t0)
 
@@ -209,21 +237,30 @@ class OracleRequest:
         refuse_on_real_cell()
         raise AssertionError  # unreachable
 
-    def bind(self, cell: SimCell, mapper: TableMapper, press_force_n: float, **arm_options) -> tuple["OraclePolicy", OracleArm]:
-        """The oracle and the arm it executes with, on ``cell``."""
-        from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+    def bind(self, cell: SimCell, mapper: TableMapper, press_force_n: float, task: str = "smooth",
+             true_mask: Callable[[], np.ndarray] | None = None, **arm_options) -> tuple["OraclePolicy", OracleArm]:
+        """The oracle and the arm it executes with, on ``cell``; for alignment (``task="align"``) its
+        proposers are the alignment ones and ``true_mask`` gives the simulator's mask to measure IoU."""
+        from policies.action_field import ActionFieldPolicy
+        from policies.align_heuristic import AlignHeuristicPolicy
         from policies.heuristic import HeuristicPolicy
+        from policies.registry import task_checkpoint
 
-        weights = Path(self.checkpoint) if self.checkpoint else DEFAULT_CHECKPOINT
+        weights = Path(self.checkpoint) if self.checkpoint else task_checkpoint("action_field", task)
         config = self.config
         field_policy = None
-        if weights.exists():
+        if weights is not None and weights.exists():
             field_policy = ActionFieldPolicy.from_checkpoint(weights)
-        else:  # no network shipped: its share goes to the uniform candidates
+            if task == "align":
+                from policies.registry import for_alignment
+
+                field_policy = for_alignment(field_policy)
+        else:  # no network for the task: its share goes to the uniform candidates
             config = replace(config, from_action_field=0)
         arm = OracleArm(cell, **arm_options)
-        proposer = Proposer(config, field_policy, HeuristicPolicy(), camera_d_range_px(cell))
-        return OraclePolicy(cell, arm, mapper, proposer, press_force_n), arm
+        heuristic = AlignHeuristicPolicy() if task == "align" else HeuristicPolicy()
+        proposer = Proposer(config, field_policy, heuristic, camera_d_range_px(cell))
+        return OraclePolicy(cell, arm, mapper, proposer, press_force_n, true_mask), arm
 
 
 def refuse_on_real_cell() -> None:

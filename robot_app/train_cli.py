@@ -35,7 +35,10 @@ def train_cmd(
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "label": label, "lambda_s": lambda_s, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction})
-    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from)
+    from robot_app.datagen import scene_targets
+
+    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from,
+                 target_provider=scene_targets)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 
 

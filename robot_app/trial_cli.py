@@ -27,11 +27,15 @@ def run_trial(
     difficulty: DifficultyOpt = "hard",
     seed: SeedOpt = 0,
     vertices: VerticesOpt = 400,
-    max_actions: Annotated[int, typer.Option(help="Stop after this many actions.", min=0, max=1000)] = 10,
+    task: Annotated[str, typer.Option(help="smooth (raise coverage) or align (pull the garment into a target pose; IoU).")] = "smooth",
+    target_pose: Annotated[Optional[str], typer.Option(help="--task align: the target X,Y,YAW_DEG on the table (arm base frame, metres; the neck's direction, degrees from +x). Default: the paper's, centred under the camera, neck to the image's right.")] = None,
+    target_mask: Annotated[Optional[Path], typer.Option(help="--task align: a target mask PNG of the camera's size (0 table, 255 garment) instead of a pose.")] = None,
+    max_actions: Annotated[Optional[int], typer.Option(help="Stop after this many actions (default 10; 36 for --task align).", min=0, max=1000)] = None,
     plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
-    plateau_actions: Annotated[int, typer.Option(help="Stop after this many actions without gain (0: never).", min=0)] = 3,
+    plateau_actions: Annotated[Optional[int], typer.Option(help="Stop after this many actions without gain (0: never; default 3, 10 for --task align).", min=0)] = None,
     repeat_radius_px: Annotated[float, typer.Option(help="Try a pull that gained under --plateau-epsilon again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
     target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
+    target_iou: Annotated[float, typer.Option(help="--task align: stop once IoU with the target reaches this (>1: never).")] = 0.95,
     press_force: Annotated[Optional[float], typer.Option(help="Press force of each pull, newtons (default: the arm's configured press_force_n; at most its hard limit).")] = None,
     flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>); an existing one is refused without --overwrite.")] = None,
@@ -42,7 +46,7 @@ def run_trial(
     inject: Annotated[Optional[list[str]], typer.Option(help="With --arm ur-sim: a fault during the N-th pull, NAME@N; NAME is protective-stop, force-spike, disconnect or interrupt. Repeatable.")] = None,
     reobserve_after_force_limit: Annotated[bool, typer.Option(help="After a force-limit abort, observe again and go on instead of ending the trial.")] = False,
 ) -> None:
-    """Run a smoothing trial: capture, segment, decide, pull, until plateau or max actions."""
+    """Run a smoothing (or alignment) trial: capture, segment, decide, pull, until plateau or max actions."""
     from robot_app.trial_safety import check_trial_folder, sigterm_raises
     from robot_app.trial_setup import (
         SimTrialSetup,
@@ -50,10 +54,16 @@ def run_trial(
         make_policy,
         sim_trial_runner,
     )
+    from policies.registry import check_task, learned, task_checkpoint
+    from policies.targets import TargetPose
     from trials.runner import TrialConfig
     from trials.stopping import StopRule
 
     # Everything a user gave is checked here, before a cell is built or hardware connects.
+    check_task(task)
+    pose = TargetPose.parse(target_pose) if target_pose is not None else None
+    if task == "smooth" and (pose is not None or target_mask is not None):
+        raise ConfigError("--target-pose and --target-mask are for alignment: add --task align")
     if flat_area_m2 is not None and not 0.01 <= flat_area_m2 <= 4.0:
         raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
     if arm not in ("sim", "ur-sim"):
@@ -69,19 +79,26 @@ def run_trial(
         real = RealCellConfig.load(Path("cell.toml") if cell == "real" else Path(cell))
         real.check_files()  # calibration and background read and checked before anything connects
     press_force_n = resolve_press_force(press_force, arm, real)
-    stop = StopRule(max_actions, plateau_epsilon, plateau_actions, target_coverage if target_coverage <= 1 else None)
+    if task == "align":
+        stop = StopRule.for_alignment(36 if max_actions is None else max_actions, plateau_epsilon,
+                                      10 if plateau_actions is None else plateau_actions,
+                                      target_iou if target_iou <= 1 else None)
+    else:
+        stop = StopRule(10 if max_actions is None else max_actions, plateau_epsilon,
+                        3 if plateau_actions is None else plateau_actions, target_coverage if target_coverage <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
     check_trial_folder(folder, overwrite)
     config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
                          repeat_min_gain=plateau_epsilon, reobserve_after_force_limit=reobserve_after_force_limit)
     if policy == "auto":
-        from policies.action_field import DEFAULT_CHECKPOINT
-
-        policy = "action_field" if checkpoint or DEFAULT_CHECKPOINT.exists() else "heuristic"
-    chosen = make_policy(policy, seed, checkpoint, backend)
+        policy = "action_field" if checkpoint or task_checkpoint("action_field", task).exists() else "heuristic"
+    if task == "align" and (pose is not None or target_mask is not None) and policy in learned([policy]):
+        raise ConfigError(f"the {policy} alignment model was trained for the paper's target pose only; "
+                          "align to a pose of your own with --policy heuristic (or oracle on the simulated cell)")
+    chosen = make_policy(policy, seed, checkpoint, backend, task)
     if real is None:
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
-                              tuple(inject or ()))
+                              tuple(inject or ()), task, pose, target_mask)
         runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)
         typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
     else:
@@ -91,8 +108,16 @@ def run_trial(
 
         if inject:
             raise ConfigError("--inject works on the simulated cell's UR stand-in only (--cell sim --arm ur-sim)")
-        area = flat_area_m2 if flat_area_m2 is not None else garment_outline(garment, garment_file, None, SimCameraConfig()).area_m2
-        runner = real_trial_runner(real, chosen, folder, config, area, typer.echo)
+        outline = garment_outline(garment, garment_file, None, SimCameraConfig())
+        area = flat_area_m2 if flat_area_m2 is not None else outline.area_m2
+        target = None
+        if task == "align":
+            from robot_app.trial_setup import SimTrialSetup, alignment_target
+
+            align = SimTrialSetup(garment, garment_file, task=task, target_pose=pose, target_mask_file=target_mask)
+            target = lambda intrinsics, T_base_camera, height_m, table_z_m: alignment_target(  # noqa: E731
+                align, outline, intrinsics, T_base_camera, area, height_m, table_z_m)
+        runner = real_trial_runner(real, chosen, folder, config, area, typer.echo, target)
         typer.echo(f"trial on the real cell ({real.path}): flat area {area:.3f} m^2, policy {policy}")
     try:
         with sigterm_raises():
@@ -102,6 +127,8 @@ def run_trial(
         raise typer.Exit(130) from None
     typer.echo(f"stopped: {result.stop_reason}")
     typer.echo(f"coverage {result.coverages[0]:.3f} -> {result.coverages[-1]:.3f} in {result.actions} actions")
+    if result.ious:
+        typer.echo(f"IoU with the target {result.ious[0]:.3f} -> {result.ious[-1]:.3f}")
     typer.echo(f"record and recording in {result.folder}")
 
 
@@ -144,13 +171,24 @@ def replay(
             typer.echo(f"skipped line {number} of {folder / 'trial.jsonl'}: {why}", err=True)
         typer.echo(f"trial {rec.start.get('trial_id', '?')}  policy {rec.start.get('policy')}  "
                    f"garment {rec.start.get('garment', '?')}  cell {rec.start.get('cell', '?')}")
-        typer.echo(f"{'step':>4}  {'coverage':>8}  {'gain':>7}  {'capture':>8}  {'segment':>8}  {'policy':>8}  {'execute':>9}")
-        prev = None
+        aligned = any("iou" in s for s in rec.steps)
+        if aligned:
+            typer.echo(f"task align, target {rec.start.get('target', '?')}")
+        iou_head = f"  {'IoU':>6}  {'gain':>7}" if aligned else ""
+        typer.echo(f"{'step':>4}  {'coverage':>8}  {'gain':>7}{iou_head}  {'capture':>8}  {'segment':>8}  "
+                   f"{'policy':>8}  {'execute':>9}")
+        prev, prev_iou = None, None
         for s in rec.steps:
             t = {k: (v if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan"))
                  for k, v in s.get("timings_ms", {}).items()}
             gain = "" if prev is None else f"{s['coverage'] - prev:+.3f}"
-            typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}  {t.get('capture', 0):8.1f}  "
+            iou_cols = ""
+            if aligned:
+                now = s.get("iou", float("nan"))
+                iou_gain = "" if prev_iou is None else f"{now - prev_iou:+.3f}"
+                iou_cols = f"  {now:6.3f}  {iou_gain:>7}"
+                prev_iou = now
+            typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}{iou_cols}  {t.get('capture', 0):8.1f}  "
                        f"{t.get('segment', 0):8.1f}  {t.get('policy', 0):8.1f}  {t.get('execute', 0):9.1f}")
             prev = s["coverage"]
         typer.echo(f"stopped: {rec.stop_reason}")

@@ -45,7 +45,7 @@ def test_the_oracle_executes_the_best_pull_it_tried_and_that_pull_is_what_the_ph
 
 def test_an_oracle_trial_gains_at_every_step_it_takes(tmp_path):
     cell = make_sim_cell("tshirt", None, "hard", 5)
-    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_coverage=None), rerun=False)
+    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_value=None), rerun=False)
     policy = OracleRequest(SMALL, checkpoint="/nonexistent.pt")
     result = runner_on_cell(cell, SimTrialSetup(seed=5), policy, tmp_path / "t", config).run()
     assert result.actions == 2

@@ -38,7 +38,7 @@ def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 def _ur_sim_trial(tmp_path, fault: str, **config):
     cell = make_sim_cell("tshirt", None, "easy", 3)
     setup = SimTrialSetup(garment="tshirt", difficulty="easy", seed=3, arm="ur-sim", inject=(fault,))
-    trial = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_coverage=None), rerun=False, **config)
+    trial = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_value=None), rerun=False, **config)
     runner = runner_on_cell(cell, setup, HeuristicPolicy(), tmp_path / "t", trial)
     return runner, runner.arm.standin, cell
 
@@ -173,7 +173,7 @@ def test_the_configured_press_force_is_the_one_that_reaches_the_arm(tmp_path):
     cell = make_sim_cell("tshirt", None, "easy", 3)
     setup = SimTrialSetup(garment="tshirt", difficulty="easy", seed=3, arm="ur-sim")
     config = TrialConfig(press_force_n=resolve_press_force(None, "ur-sim", None),
-                         stop=StopRule(max_actions=1, plateau_actions=0, target_coverage=None), rerun=False)
+                         stop=StopRule(max_actions=1, plateau_actions=0, target_value=None), rerun=False)
     runner_on_cell(cell, setup, HeuristicPolicy(), tmp_path / "t", config).run()
     step = read_record(tmp_path / "t").steps[1]
     assert step["command"]["press_force_n"] == 3.0

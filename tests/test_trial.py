@@ -28,7 +28,7 @@ def rrd_rows(path: Path) -> dict[str, int]:
 
 
 def test_stop_rule():
-    rule = StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3, target_coverage=0.95)
+    rule = StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3, target_value=0.95)
     assert rule.reason([0.5], 0) is None
     assert "target" in rule.reason([0.5, 0.96], 1)
     assert "10 actions" in rule.reason([0.5 + 0.02 * i for i in range(11)], 10)
@@ -40,7 +40,7 @@ def test_stop_rule():
 
 def test_short_trial_logs_every_step_and_image_coverage_tracks_the_simulator(tmp_path):
     setup = SimTrialSetup(garment="tshirt", difficulty="hard", seed=3)
-    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_coverage=None))
+    config = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_value=None))
     result = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", config).run()
     assert result.actions == 2 and result.stop_reason == "2 actions made"
     record = read_record(tmp_path / "t")

@@ -5,6 +5,7 @@ Entities:
   camera/rgb/field, camera/rgb/top5, camera/rgb/chosen   the action field and picks
   policy/score, policy/angle, policy/distance    the policy's maps (colour-mapped)
   metrics/coverage                               coverage after each step
+  metrics/iou, camera/rgb/target                 alignment: IoU with the target, the target's outline
   arm/force_n, arm/tcp_z_m                       during each pull (timeline pull_time)
   arm/tcp_path                                   the TCP's path in the base frame
   timings/<stage>_ms                             capture, segment, policy, execute
@@ -48,7 +49,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.Spatial2DView(origin="camera/mask", name="mask"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="metrics", name="coverage"),
+                rrb.TimeSeriesView(origin="metrics", name="coverage, IoU"),
                 rrb.TimeSeriesView(origin="arm/force_n", name="press force (N)"),
                 rrb.TimeSeriesView(origin="timings", name="timings (ms)"),
             ),
@@ -74,6 +75,17 @@ class TrialLogger:
         rec.log("metrics/coverage", rr.Scalars(coverage))
         for stage, ms in timings_ms.items():
             rec.log(f"timings/{stage}_ms", rr.Scalars(ms))
+
+    def alignment(self, step: int, target_mask: np.ndarray, iou: float) -> None:
+        """The target's outline over the image (once: it does not move) and the IoU with it."""
+        rec = self.rec
+        if not getattr(self, "_target_logged", False):
+            contours, _ = cv2.findContours(target_mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            strips = [np.vstack([c[:, 0, :], c[:1, 0, :]]).astype(np.float32) for c in contours]
+            rec.log("camera/rgb/target", rr.LineStrips2D(strips, colors=(60, 255, 120), radii=1.0), static=True)
+            self._target_logged = True
+        rec.set_time("step", sequence=step)
+        rec.log("metrics/iou", rr.Scalars(iou))
 
     def decision(self, step: int, fld: ActionField | None, mask: np.ndarray, candidates: list[PullAction], chosen: PullAction | None) -> None:
         rec = self.rec
@@ -130,6 +142,8 @@ class NullLogger:
     """TrialLogger's interface, logging nothing (runs without a Rerun recording)."""
 
     def observation(self, *args: object) -> None: ...
+
+    def alignment(self, *args: object) -> None: ...
 
     def decision(self, *args: object) -> None: ...
 

@@ -2,6 +2,8 @@
 
 It talks only to the ``drivers`` contracts, a ``Policy`` and a
 ``TableMapper``; it cannot tell the simulated cell from the real one.
+Smoothing measures coverage; alignment (a target mask given) measures IoU
+with the target too, and stops on it.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from drivers.errors import CalibrationError, ForceLimitError, PolicyError, Robot
 from drivers.protocols import Arm, Camera
 from drivers.types import Frame, PullAction, PullCommand
 from policies.base import Policy, PolicyDecision
+from policies.targets import iou
 from trials.coverage import mask_coverage
 from trials.record import RECORDING_NAME, TrialRecordWriter
 from trials.rerun_log import NullLogger, TrialLogger
@@ -55,6 +58,7 @@ class TrialResult:
     stop_reason: str
     actions: int
     timings_ms: list[dict[str, float]] = field(default_factory=list)
+    ious: list[float] = field(default_factory=list)  # alignment only: IoU with the target after each step
 
 
 Segmenter = Callable[[Frame], Segmentation]
@@ -74,6 +78,7 @@ class TrialRunner:
         metadata: dict | None = None,
         truth_coverage: Callable[[], float] | None = None,
         echo: Callable[[str], None] = lambda _: None,
+        target_mask: np.ndarray | None = None,
     ) -> None:
         self.camera, self.arm, self.policy = camera, arm, policy
         self.segmenter, self.mapper = segmenter, mapper
@@ -83,6 +88,15 @@ class TrialRunner:
         self.metadata = metadata or {}
         self.truth_coverage = truth_coverage
         self.echo = echo
+        # Alignment: the garment's target in the camera image; the policy is told it once.
+        self.target_mask = target_mask
+        if target_mask is not None:
+            if target_mask.shape != (camera.intrinsics.height, camera.intrinsics.width):
+                raise ValueError(f"target mask {target_mask.shape} is not the camera's image size")
+            set_target = getattr(policy, "set_target", None)
+            if set_target is None:
+                raise PolicyError(f"policy {policy.name} cannot align to a target; choose an alignment policy")
+            set_target(target_mask)
         self._unproductive: list[tuple[float, float]] = []
 
     # --- one observation ---------------------------------------------------------
@@ -161,6 +175,8 @@ class TrialRunner:
             dry_run=self.config.dry_run, flat_area_m2=self.flat_area_m2, time=time.time(), **self.metadata,
         )
         coverages: list[float] = []
+        ious: list[float] = []
+        progress = ious if self.target_mask is not None else coverages  # what the stop rule watches
         timings: list[dict[str, float]] = []
         self._unproductive = []  # starts of this trial's pulls that gained too little
         actions = 0
@@ -169,9 +185,10 @@ class TrialRunner:
             frame, seg, cov, t = self._observe()
             self._log_observation(record, log, 0, frame, seg, cov, t, None, None)
             coverages.append(cov)
+            self._append_iou(ious, seg.mask)
             timings.append(t)
-            self.echo(f"step  0  coverage {cov:.3f}")
-            while (reason := self.config.stop.reason(coverages, actions)) is None:
+            self.echo(f"step  0  coverage {cov:.3f}" + (f"  IoU {ious[-1]:.3f}" if ious else ""))
+            while (reason := self.config.stop.reason(progress, actions)) is None:
                 step = actions + 1
                 t0 = time.perf_counter()
                 decision = self.policy.act(frame, seg.mask, k=self.config.candidates)
@@ -195,13 +212,15 @@ class TrialRunner:
                 frame, seg, cov, t = self._observe()
                 t.update(policy=policy_ms, execute=execute_ms)
                 coverages.append(cov)
+                self._append_iou(ious, seg.mask)
                 timings.append(t)
-                if coverages[-1] - coverages[-2] < self.config.repeat_min_gain:
+                if progress[-1] - progress[-2] < self.config.repeat_min_gain:
                     self._unproductive.append((executed[0].x_px, executed[0].y_px))
                 log.decision(step, None, seg.mask, [], executed[0])
                 self._log_observation(record, log, step, frame, seg, cov, t, executed[0], executed)
+                aligned = f"  IoU {ious[-1]:.3f} ({ious[-1] - ious[-2]:+.3f})" if ious else ""
                 self.echo(
-                    f"step {step:2d}  coverage {cov:.3f} ({cov - coverages[-2]:+.3f})  "
+                    f"step {step:2d}  coverage {cov:.3f} ({cov - coverages[-2]:+.3f}){aligned}  "
                     f"policy {policy_ms:6.1f} ms  execute {execute_ms:7.1f} ms"
                 )
             stop_reason = reason
@@ -228,11 +247,17 @@ class TrialRunner:
             raise
         finally:
             safe = self._safe_state(record)
-            record.write("end", stop_reason=stop_reason, actions=actions, coverages=coverages, time=time.time(), **safe)
+            ends = {"ious": ious} if self.target_mask is not None else {}
+            record.write("end", stop_reason=stop_reason, actions=actions, coverages=coverages, time=time.time(),
+                         **ends, **safe)
             record.close()
             log.note(actions, f"stopped: {stop_reason}")
             log.close()
-        return TrialResult(self.folder, coverages, stop_reason, actions, timings)
+        return TrialResult(self.folder, coverages, stop_reason, actions, timings, ious)
+
+    def _append_iou(self, ious: list[float], mask: np.ndarray) -> None:
+        if self.target_mask is not None:
+            ious.append(iou(mask, self.target_mask))
 
     def _safe_state(self, record: TrialRecordWriter) -> dict:
         """Clear pose (force mode off and straight up first, in the driver), then disconnect.
@@ -263,6 +288,9 @@ class TrialRunner:
     def _log_observation(self, record, log, step, frame, seg, cov, timings, action, executed) -> None:
         log.observation(step, frame, seg.mask, cov, timings)
         entry: dict = {"step": step, "coverage": cov, "timings_ms": timings, "touches_border": seg.touches_border}
+        if self.target_mask is not None:
+            entry["iou"] = iou(seg.mask, self.target_mask)
+            log.alignment(step, self.target_mask, entry["iou"])
         if self.truth_coverage is not None:
             entry["coverage_truth"] = self.truth_coverage()
         if seg.touches_border:

@@ -1,4 +1,7 @@
-"""When a trial stops: ten actions, a coverage plateau, or a target reached."""
+"""When a trial stops: its action budget, a plateau of its metric, or a target reached.
+
+The metric is coverage for smoothing and IoU with the target for alignment.
+"""
 
 from __future__ import annotations
 
@@ -8,21 +11,29 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class StopRule:
     max_actions: int = 10
-    # Plateau: coverage has not risen by more than epsilon over the best
+    # Plateau: the metric has not risen by more than epsilon over the best
     # so far for this many consecutive actions.
     plateau_epsilon: float = 0.01
     plateau_actions: int = 3
-    target_coverage: float | None = 0.98
+    target_value: float | None = 0.98
+    metric: str = "coverage"
 
-    def reason(self, coverages: list[float], actions_done: int) -> str | None:
-        """Why to stop now, or None to go on. ``coverages[0]`` is before any action."""
-        if self.target_coverage is not None and coverages and coverages[-1] >= self.target_coverage:
-            return f"target coverage {self.target_coverage:.2f} reached"
+    @classmethod
+    def for_alignment(cls, max_actions: int = 36, plateau_epsilon: float = 0.01, plateau_actions: int = 10,
+                      target_value: float | None = 0.95) -> "StopRule":
+        """The paper's 36 actions; alignment gains come late (whole-garment turns after the smoothing,
+        sometimes through a brief fold), so its plateau waits longer than smoothing's."""
+        return cls(max_actions, plateau_epsilon, plateau_actions, target_value, "IoU")
+
+    def reason(self, values: list[float], actions_done: int) -> str | None:
+        """Why to stop now, or None to go on. ``values[0]`` is the metric before any action."""
+        if self.target_value is not None and values and values[-1] >= self.target_value:
+            return f"target {self.metric} {self.target_value:.2f} reached"
         if actions_done >= self.max_actions:
             return f"{self.max_actions} actions made"
         n = self.plateau_actions
-        if n > 0 and len(coverages) > n:
-            best_before = max(coverages[: -n])
-            if max(coverages[-n:]) <= best_before + self.plateau_epsilon:
-                return f"plateau: no gain above {self.plateau_epsilon:.3f} in {n} actions"
+        if n > 0 and len(values) > n:
+            best_before = max(values[: -n])
+            if max(values[-n:]) <= best_before + self.plateau_epsilon:
+                return f"plateau: no {self.metric} gain above {self.plateau_epsilon:.3f} in {n} actions"
         return None

@@ -1,0 +1,144 @@
+"""Alignment results: IoU with the target after 10 and after 36 actions, in the paper's layout.
+
+Rows of ``results.jsonl`` written by an ``eval --task align`` run carry
+``ious`` (IoU after each step, step 0 first); a trial that stopped early
+keeps its last value, as coverage does in the smoothing tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robot_app.evaluation import EvalConfig, _mean_se, _ordered, coverage_at
+
+# SPEC section 5: IoU after 10 / 36 actions (Cloth Funnels and the action field at 36 only).
+PAPER_ALIGNMENT = {
+    "Cloth Funnels (paper)": (None, 0.535),
+    "action field (paper)": (None, 0.580),
+    "λs = 0 (paper)": (0.482, 0.536),
+    "λs = 1 (paper)": (0.506, 0.557),
+    "λs = 10 (paper)": (0.530, 0.612),
+    "λs = 25 (paper)": (0.560, 0.621),
+    "λs = 100 (paper)": (0.537, 0.573),
+}
+EARLY, LATE = 10, 36
+
+
+@dataclass
+class AlignmentSummary:
+    policy: str
+    category: str
+    difficulty: str
+    n: int
+    initial_iou: float
+    iou_early: float  # after EARLY actions
+    iou_early_se: float
+    iou_late: float  # after LATE actions (or the trial's last)
+    iou_late_se: float
+    final_coverage: float
+    decision_ms: float
+    errors: int = 0
+    curve: list[float] = field(default_factory=list)
+
+
+def summarize_alignment(rows: list[dict], config: EvalConfig) -> list[AlignmentSummary]:
+    policies = _ordered(config.policies, (r["policy"] for r in rows))
+    tasks = _ordered(((c, d) for c in config.categories for d in config.difficulties),
+                     ((r["category"], r["difficulty"]) for r in rows))
+    out = []
+    for policy in policies:
+        for category, difficulty in tasks:
+            mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
+            if not mine:
+                continue
+            ok = [r for r in mine if "ious" in r]
+            early, early_se = _mean_se([coverage_at(r["ious"], EARLY) for r in ok])
+            late, late_se = _mean_se([coverage_at(r["ious"], LATE) for r in ok])
+            initial, _ = _mean_se([r["ious"][0] for r in ok])
+            coverage, _ = _mean_se([r["coverages"][-1] for r in ok])
+            times = [t for r in ok for t in r["decision_ms"]]
+            curve = [float(np.mean([coverage_at(r["ious"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
+            out.append(AlignmentSummary(policy, category, difficulty, len(ok), initial, early, early_se, late, late_se,
+                                        coverage, float(np.mean(times)) if times else float("nan"),
+                                        len(mine) - len(ok), curve))
+    return out
+
+
+def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> str:
+    """Rows: policies, then the paper's; per task: IoU after 10 / after 36 actions (± s.e.)."""
+    tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
+    by = {(s.policy, s.category, s.difficulty): s for s in summaries}
+    early, late = min(EARLY, config.max_actions), min(LATE, config.max_actions)
+    lines = [f"Alignment to the paper's target pose: IoU after {early} / {late} actions, mean ± s.e.", "",
+             "| method | " + " | ".join(f"{c} {d}" for c, d in tasks) + " | final coverage | decision ms |",
+             "|" + " --- |" * (len(tasks) + 3)]
+    for policy in _ordered((), (s.policy for s in summaries)):
+        cells, coverage, times = [], [], []
+        for c, d in tasks:
+            s = by.get((policy, c, d))
+            if s is None or s.n == 0:
+                cells.append("—")
+                continue
+            cells.append(f"{s.iou_early:.3f} ± {s.iou_early_se:.3f} / {s.iou_late:.3f} ± {s.iou_late_se:.3f} (n={s.n})")
+            coverage.append(s.final_coverage)
+            times.append(s.decision_ms)
+        lines.append(f"| {policy} | " + " | ".join(cells) +
+                     f" | {np.mean(coverage) if coverage else float('nan'):.3f} | "
+                     f"{np.nanmean(times) if times else float('nan'):.1f} |")
+    for name, (early, at_36) in PAPER_ALIGNMENT.items():
+        text = f"{early:.3f} / {at_36:.3f}" if early is not None else f"— / {at_36:.3f}"
+        lines.append(f"| {name} | " + " | ".join(text if c == "long_sleeve" else "—" for c, _ in tasks) + " | — | — |")
+    initial = ", ".join(f"{c} {d} {np.mean([s.initial_iou for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"
+                        for c, d in tasks)
+    lines += ["", f"Mean initial IoU: {initial}. IoU of the runner's segmented mask with the target mask in the "
+              "camera image; a trial that stopped early (IoU plateau) keeps its last IoU. The paper's rows are "
+              "its own simulator's (long sleeves)."]
+    return "\n".join(lines)
+
+
+def write_alignment_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]:
+    out = Path(out)
+    summaries = summarize_alignment(rows, config)
+    md = out / "results.md"
+    md.write_text(alignment_table(summaries, config) + "\n")
+    (out / "results.json").write_text(json.dumps([asdict(s) for s in summaries], indent=2))
+    with (out / "results.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["policy", "category", "difficulty", "n", "initial_iou", f"iou_{EARLY}", f"iou_{EARLY}_se",
+                         f"iou_{LATE}", f"iou_{LATE}_se", "final_coverage", "decision_ms", "errors"])
+        for s in summaries:
+            writer.writerow([s.policy, s.category, s.difficulty, s.n, f"{s.initial_iou:.4f}", f"{s.iou_early:.4f}",
+                             f"{s.iou_early_se:.4f}", f"{s.iou_late:.4f}", f"{s.iou_late_se:.4f}",
+                             f"{s.final_coverage:.4f}", f"{s.decision_ms:.2f}", s.errors])
+    plot = out / "iou_vs_step.png"
+    _plot(summaries, plot)
+    return [md, out / "results.csv", out / "results.json", plot]
+
+
+def _plot(summaries: list[AlignmentSummary], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
+    if not tasks:
+        return
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.5), squeeze=False, sharey=True)
+    for ax, (c, d) in zip(axes[0], tasks):
+        for s in summaries:
+            if (s.category, s.difficulty) == (c, d) and s.curve:
+                ax.plot(range(len(s.curve)), s.curve, marker="o", ms=2, label=f"{s.policy} (n={s.n})")
+        ax.set_title(f"alignment: {c}, {d}")
+        ax.set_xlabel("actions")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    axes[0][0].set_ylabel("mean IoU with the target")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
