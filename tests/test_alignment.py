@@ -199,7 +199,7 @@ def test_alignment_evaluation_reports_iou_after_10_and_36(tmp_path):
 # --- data and training --------------------------------------------------------------------------------
 def test_alignment_data_keeps_targets_and_masks_after_pulls(tmp_path):
     from policies.store import DIFFICULTY_CODES, DataStore
-    from robot_app.datagen import GenerationConfig, generate, scene_plan
+    from robot_app.datagen import GenerationConfig, generate, scene_plan, scene_targets
 
     config = GenerationConfig(hard_fraction=0.0, flat_fraction=1.0, target_fraction=0.5, pulls_per_scene=3,
                               vertices=120, after_masks=True)
@@ -209,6 +209,8 @@ def test_alignment_data_keeps_targets_and_masks_after_pulls(tmp_path):
     assert scenes["difficulty"][0] == DIFFICULTY_CODES.index("flat")
     target = scenes["target"][0]
     assert target.any() and scenes["iou"][0] == pytest.approx(iou(scenes["mask"][0], target), abs=1e-6)
+    # Stores made before they kept targets get the same masks again from the seeds.
+    assert np.array_equal(scene_targets(scenes["seed"], scenes["category"], (96, 128))[0], target)
     after = store.read_after_masks()
     assert after.shape == (len(samples["iou_delta"]), 96, 128)
     relabelled = [iou(m, target) - scenes["iou"][0] for m in after]
