@@ -87,6 +87,11 @@ class PullAction:
         )
 
 
+# The press force of a pull when nothing configures one (the simulated cell, evaluation, the oracle): enough
+# to drag the top layer of cloth without pinching the layers below. A real arm's comes from its cell.toml.
+DEFAULT_PRESS_FORCE_N = 3.0
+
+
 @dataclass(frozen=True)
 class PullCommand:
     """A pull in the robot base frame, as an arm executes it.

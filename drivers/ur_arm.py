@@ -59,7 +59,7 @@ class URConfig:
     contact_speed_m_s: float = 0.03
     slide_speed_m_s: float = 0.1
     slide_accel_m_s2: float = 0.5
-    press_force_n: float = 5.0
+    press_force_n: float = 5.0  # a real rubber tip on a real table; the simulated cell uses DEFAULT_PRESS_FORCE_N
     hard_force_limit_n: float = 25.0
     max_press_travel_m: float = 0.03  # force mode may sink the tip at most this far
     period_s: float = 0.002  # 500 Hz control loop

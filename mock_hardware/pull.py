@@ -12,14 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.types import PullResult
+from drivers.types import DEFAULT_PRESS_FORCE_N, PullResult
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.refine import run_refined
 
 
 @dataclass(frozen=True)
 class SimPullConfig:
-    press_force_n: float = 3.0
+    press_force_n: float = DEFAULT_PRESS_FORCE_N
     # Contact is declared at this force during the descent (moveUntilContact).
     contact_force_n: float = 1.0
     # Abort the slide when the press (normal) force exceeds this.

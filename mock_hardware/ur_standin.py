@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from drivers.kinematics import URKinematics
+from drivers.types import DEFAULT_PRESS_FORCE_N
 from drivers.ur_arm import DOWN_RV, URConfig, Workspace, pose_to_matrix
 from mock_hardware.cell import SimCell
 
@@ -72,7 +73,7 @@ def standin_config(**overrides) -> URConfig:
     lo = (-0.6, -0.62 - 0.45, -0.01)
     hi = (0.6, -0.62 + 0.45, 0.45)
     base = dict(ip="sim", model="ur10e", workspace=Workspace(lo, hi), clear_pose=CLEAR_POSE,
-                press_force_n=3.0, hard_force_limit_n=15.0, contact_speed_m_s=0.1, slide_speed_m_s=0.3)
+                press_force_n=DEFAULT_PRESS_FORCE_N, hard_force_limit_n=15.0, contact_speed_m_s=0.1, slide_speed_m_s=0.3)
     base.update(overrides)
     return URConfig(**base)
 

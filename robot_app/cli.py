@@ -7,6 +7,7 @@ import sys
 import typer
 
 from drivers.errors import RobotAppError, TrialInterrupted
+from robot_app.ablation_cli import ablation_app
 from robot_app.arm_cli import arm_app
 from robot_app.bench_cli import bench_app
 from robot_app.calibrate_cli import calibrate_app
@@ -23,7 +24,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 for sub_app, name in ((sim_app, "sim"), (bench_app, "bench"), (data_app, "data"), (camera_app, "camera"),
-                      (arm_app, "arm"), (calibrate_app, "calibrate")):
+                      (arm_app, "arm"), (calibrate_app, "calibrate"), (ablation_app, "ablation")):
     app.add_typer(sub_app, name=name)
 for command, name in ((run_trial, "run-trial"), (replay, "replay"), (eval_cmd, "eval"), (compare_cmd, "compare"),
                       (train_cmd, "train"),

@@ -53,11 +53,12 @@ def eval_cmd(
     )
     from robot_app.trial_setup import POLICIES, make_policy
 
+    from trials.stopping import StopRule
+
     align = check_task(task) == "align"
-    if max_actions is None:
-        max_actions = 36 if align else 10
-    if plateau_actions is None:
-        plateau_actions = 10 if align else 3
+    default = StopRule.for_task(task)
+    max_actions = default.max_actions if max_actions is None else max_actions
+    plateau_actions = default.plateau_actions if plateau_actions is None else plateau_actions
     config = EvalConfig(
         task=task,
         policies=_names(policies, POLICIES, "policy"),
@@ -92,7 +93,7 @@ def eval_cmd(
 
 def compare_cmd(
     a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/expert:action_field")],
-    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/cell3:heuristic")],
+    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/smoothing:heuristic")],
 ) -> None:
     """Paired final coverage (final IoU for alignment folders) of two policies over the scenes both ran."""
     import json

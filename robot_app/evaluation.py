@@ -208,7 +208,7 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
         stop = StopRule.for_alignment(config.max_actions, config.plateau_epsilon, config.plateau_actions)
     else:
         stop = StopRule(max_actions=config.max_actions, plateau_epsilon=config.plateau_epsilon,
-                        plateau_actions=config.plateau_actions, target_value=0.98)
+                        plateau_actions=config.plateau_actions)
     rows = []
     for name in todo:
         cell.restore(start)

@@ -22,7 +22,7 @@ import numpy as np
 
 from calibration.table_mapping import TableMapper
 from drivers.errors import CalibrationError, ConfigError, PolicyError, SafetyError
-from drivers.types import Frame, PullAction, PullCommand, PullResult
+from drivers.types import DEFAULT_PRESS_FORCE_N, Frame, PullAction, PullCommand, PullResult
 from mock_hardware.cell import CellSnapshot, SimCell
 from mock_hardware.drivers import MockArm
 from policies.base import Policy, PolicyDecision
@@ -36,7 +36,7 @@ class OracleConfig:
     from_action_field: int = 6
     from_heuristic: int = 4
     # The rest are uniform: a garment pixel, a direction, a length in the action field's range.
-    press_force_n: float = 3.0
+    press_force_n: float = DEFAULT_PRESS_FORCE_N
     seed: int = 0
 
     def __post_init__(self) -> None:

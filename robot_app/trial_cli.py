@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from drivers.errors import ConfigError, RobotAppError
+from trials.stopping import StopRule
 from robot_app.cli_options import (
     DifficultyOpt,
     GarmentFileOpt,
@@ -34,8 +36,8 @@ def run_trial(
     plateau_epsilon: Annotated[float, typer.Option(help="A gain at most this is no gain.")] = 0.01,
     plateau_actions: Annotated[Optional[int], typer.Option(help="Stop after this many actions without gain (0: never; default 3, 10 for --task align).", min=0)] = None,
     repeat_radius_px: Annotated[float, typer.Option(help="Try a pull that gained under --plateau-epsilon again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
-    target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = 0.98,
-    target_iou: Annotated[float, typer.Option(help="--task align: stop once IoU with the target reaches this (>1: never).")] = 0.95,
+    target_coverage: Annotated[float, typer.Option(help="Stop once coverage reaches this (>1: never).")] = StopRule.target_value,
+    target_iou: Annotated[float, typer.Option(help="--task align: stop once IoU with the target reaches this (>1: never).")] = StopRule.for_alignment().target_value,
     press_force: Annotated[Optional[float], typer.Option(help="Press force of each pull, newtons (default: the arm's configured press_force_n; at most its hard limit).")] = None,
     flat_area_m2: Annotated[Optional[float], typer.Option(help="The garment's flat area (default: the catalogue's, or measure it with `robot-app camera flat-area`).")] = None,
     out: Annotated[Optional[Path], typer.Option(help="Trial folder (default: runs/<time>_<garment>_seed<N>); an existing one is refused without --overwrite.")] = None,
@@ -57,7 +59,6 @@ def run_trial(
     from policies.registry import check_task, learned, task_checkpoint
     from policies.targets import TargetPose
     from trials.runner import TrialConfig
-    from trials.stopping import StopRule
 
     # Everything a user gave is checked here, before a cell is built or hardware connects.
     check_task(task)
@@ -79,13 +80,12 @@ def run_trial(
         real = RealCellConfig.load(Path("cell.toml") if cell == "real" else Path(cell))
         real.check_files()  # calibration and background read and checked before anything connects
     press_force_n = resolve_press_force(press_force, arm, real)
-    if task == "align":
-        stop = StopRule.for_alignment(36 if max_actions is None else max_actions, plateau_epsilon,
-                                      10 if plateau_actions is None else plateau_actions,
-                                      target_iou if target_iou <= 1 else None)
-    else:
-        stop = StopRule(10 if max_actions is None else max_actions, plateau_epsilon,
-                        3 if plateau_actions is None else plateau_actions, target_coverage if target_coverage <= 1 else None)
+    default = StopRule.for_task(task)
+    target = target_iou if task == "align" else target_coverage
+    stop = replace(default, max_actions=default.max_actions if max_actions is None else max_actions,
+                   plateau_epsilon=plateau_epsilon,
+                   plateau_actions=default.plateau_actions if plateau_actions is None else plateau_actions,
+                   target_value=target if target <= 1 else None)
     folder = out or default_trial_folder(Path("runs"), garment if garment_file is None else garment_file.stem, seed)
     check_trial_folder(folder, overwrite)
     config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,

@@ -220,31 +220,34 @@ def test_alignment_data_keeps_targets_and_masks_after_pulls(tmp_path):
         generate(tmp_path / "plain", [9], config)
 
 
-def test_shape_loss_trains_on_store_targets_and_needs_them(tmp_path):
+def _tiny_alignment_store(path, with_targets=True):
+    """Six 128x96 scenes of a rectangle beside its target, each with four labelled pulls."""
     from policies.store import DataStore, SceneRecord
-    from policies.train import TrainConfig, train
-    from policies.losses import LossWeights
 
     rng = np.random.default_rng(0)
+    s = DataStore.create_or_open(path, 96, 128, {"generation": {}, "cell": {"version": 9}})
+    if not with_targets:
+        del s.group["scenes/target"]
+    for seed in range(6):
+        mask = np.zeros((96, 128), bool)
+        mask[30:60, 40 + seed : 80 + seed] = True
+        target = np.zeros_like(mask)
+        target[30:60, 44:84] = True
+        n = 4
+        s.append_scene(SceneRecord(rng.integers(0, 255, (96, 128, 3), dtype=np.uint8), mask, seed, 0, 2, 0.9, 0.8,
+                                   {"action": np.column_stack([np.full(n, 50.0), np.full(n, 45.0), rng.uniform(-3, 3, n),
+                                                               np.full(n, 10.0)]),
+                                    "coverage_delta": np.full(n, 0.01), "iou_delta": rng.uniform(0.0, 0.05, n),
+                                    "slid_m": np.full(n, 0.1), "contact": np.ones(n, bool)},
+                                   target=target))
+    return path
 
-    def store(path, with_targets):
-        s = DataStore.create_or_open(path, 96, 128, {"generation": {}, "cell": {"version": 9}})
-        if not with_targets:
-            del s.group["scenes/target"]
-        for seed in range(6):
-            mask = np.zeros((96, 128), bool)
-            mask[30:60, 40 + seed : 80 + seed] = True
-            target = np.zeros_like(mask)
-            target[30:60, 44:84] = True
-            n = 4
-            s.append_scene(SceneRecord(rng.integers(0, 255, (96, 128, 3), dtype=np.uint8), mask, seed, 0, 2, 0.9, 0.8,
-                                       {"action": np.column_stack([np.full(n, 50.0), np.full(n, 45.0), rng.uniform(-3, 3, n),
-                                                                   np.full(n, 10.0)]),
-                                        "coverage_delta": np.full(n, 0.01), "iou_delta": rng.uniform(0.0, 0.05, n),
-                                        "slid_m": np.full(n, 0.1), "contact": np.ones(n, bool)},
-                                       target=target))
-        return path
 
+def test_shape_loss_trains_on_store_targets_and_needs_them(tmp_path):
+    from policies.losses import LossWeights
+    from policies.train import TrainConfig, train
+
+    store = _tiny_alignment_store
     config = TrainConfig(epochs=1, batch_size=4, threads=1, label="iou_delta", loss=LossWeights(lambda_s=25.0),
                          val_fraction=0.3)
     last = train(store(tmp_path / "with", True), tmp_path / "run", config, progress=lambda _: None)
@@ -254,3 +257,19 @@ def test_shape_loss_trains_on_store_targets_and_needs_them(tmp_path):
     assert history[0]["train_L_shape"] > 0
     with pytest.raises(ConfigError, match="target mask"):
         train(store(tmp_path / "without", False), tmp_path / "run2", config, progress=lambda _: None)
+
+
+def test_the_shape_loss_ablation_trains_evaluates_and_tabulates_each_weight(tmp_path):
+    store = _tiny_alignment_store(tmp_path / "store")
+    out = tmp_path / "table"
+    run = cli("ablation", "shape-loss", "--data", str(store), "--lambdas", "0,25", "--epochs", "1", "--scenes", "1",
+              "--max-actions", "1", "--workers", "1", "--runs", str(tmp_path / "runs"), "--evals", str(tmp_path / "ev"),
+              "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    table = out.with_suffix(".md").read_text()
+    assert "| 0 |" in table and "| 25 |" in table and out.with_suffix(".png").exists()
+    for tag in ("ls0", "ls25"):
+        rows = [json.loads(line) for line in (tmp_path / "ev" / tag / "results.jsonl").read_text().splitlines()]
+        assert len(rows) == 1 and len(rows[0]["ious"]) == 2
+    bad = cli("ablation", "shape-loss", "--data", str(store), "--lambdas", "-1")
+    assert bad.returncode != 0 and "non-negative" in bad.stderr

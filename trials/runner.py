@@ -19,7 +19,7 @@ import numpy as np
 from calibration.table_mapping import TableMapper
 from drivers.errors import CalibrationError, ForceLimitError, PolicyError, RobotAppError, SafetyError, TrialInterrupted
 from drivers.protocols import Arm, Camera
-from drivers.types import Frame, PullAction, PullCommand
+from drivers.types import DEFAULT_PRESS_FORCE_N, Frame, PullAction, PullCommand
 from policies.base import Policy, PolicyDecision
 from policies.targets import iou
 from trials.coverage import mask_coverage
@@ -31,7 +31,7 @@ from trials.stopping import StopRule
 
 @dataclass(frozen=True)
 class TrialConfig:
-    press_force_n: float = 3.0
+    press_force_n: float = DEFAULT_PRESS_FORCE_N
     # Ranked alternatives asked of the policy: refused ones (off the garment,
     # outside the workspace, unreachable) fall through to the next.
     candidates: int = 20

@@ -25,6 +25,11 @@ class StopRule:
         sometimes through a brief fold), so its plateau waits longer than smoothing's."""
         return cls(max_actions, plateau_epsilon, plateau_actions, target_value, "IoU")
 
+    @classmethod
+    def for_task(cls, task: str) -> "StopRule":
+        """The default rule of a task: smoothing's or alignment's."""
+        return cls.for_alignment() if task == "align" else cls()
+
     def reason(self, values: list[float], actions_done: int) -> str | None:
         """Why to stop now, or None to go on. ``values[0]`` is the metric before any action."""
         if self.target_value is not None and values and values[-1] >= self.target_value:

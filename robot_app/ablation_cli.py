@@ -1,0 +1,106 @@
+"""``robot-app ablation shape-loss``: the paper's λs ablation for alignment, trained and evaluated in one command.
+
+Each λs trains from the same start on the same stores (``runs/<prefix><λs>``, resumed when already there) and is
+evaluated on the same scenes (``eval/<prefix><λs>``, resumed); the table pairs every λs with λs = 0.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from drivers.errors import ConfigError
+
+ablation_app = typer.Typer(help="Ablations that train and evaluate several models in one command.", no_args_is_help=True)
+
+
+def _lambdas(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or any(v < 0 for v in values):
+        raise ConfigError(f"--lambdas {text!r}: give non-negative weights, e.g. 0,1,10,25,100")
+    return values
+
+
+@ablation_app.command("shape-loss")
+def shape_loss(
+    data: Annotated[list[Path], typer.Option(help="Stores to train on (repeat), e.g. data/long_sleeve_expert.")],
+    lambdas: Annotated[str, typer.Option(help="Comma-separated shape-loss weights λs.")] = "0,1,10,25,100",
+    config: Annotated[Path, typer.Option(help="Training config (its lambda_s is replaced by each λs).")] = Path("configs/align.toml"),
+    init_from: Annotated[Optional[Path], typer.Option(help="Start every model from this checkpoint.")] = Path("policies/checkpoints/action_field.pt"),
+    runs: Annotated[Path, typer.Option(help="Training folders: RUNS/ls<λs>.")] = Path("runs/align"),
+    evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/ls<λs>.")] = Path("eval/align_ablation"),
+    scenes: Annotated[int, typer.Option(help="Hard long-sleeve evaluation scenes per λs.", min=1)] = 30,
+    workers: Annotated[int, typer.Option(help="Evaluation worker processes.", min=1)] = 2,
+    max_actions: Annotated[int, typer.Option(help="Actions per trial (the paper's 36).", min=1)] = 36,
+    epochs: Annotated[Optional[int], typer.Option(help="Override the config's epochs.", min=1)] = None,
+    out: Annotated[Path, typer.Option(help="Table (Markdown) and plot (PNG) are written here, without suffix.")] = Path("results/tables/shape_loss_ablation"),
+) -> None:
+    """Train the alignment model for each λs, evaluate each on the same hard long sleeves, tabulate IoU after 10 and 36."""
+    from policies.train import train
+    from policies.train_config import load_train_config
+    from robot_app.datagen import scene_targets
+    from robot_app.evaluation import EvalConfig, evaluate, paired_final_coverage
+    from robot_app.alignment_report import summarize_alignment
+
+    weights = _lambdas(lambdas)
+    results = []
+    for ls in weights:
+        tag = f"ls{ls:g}"
+        cfg = load_train_config(config, {"lambda_s": ls, "epochs": epochs})
+        typer.echo(f"λs = {ls:g}: training in {runs / tag}")
+        last = train(data, runs / tag, cfg, progress=typer.echo, init_from=init_from, target_provider=scene_targets)
+        eval_config = EvalConfig(policies=("action_field",), categories=("long_sleeve",), difficulties=("hard",),
+                                 scenes=scenes, max_actions=max_actions, plateau_actions=10, workers=workers, task="align",
+                                 checkpoint=str(last))
+        typer.echo(f"λs = {ls:g}: evaluating in {evals / tag}")
+        rows = evaluate(evals / tag, eval_config)
+        summary = summarize_alignment(rows, eval_config)[0]
+        results.append((ls, summary, rows))
+    base = next((r for r in results if r[0] == 0.0), None)
+    lines = ["Shape-loss ablation: alignment to the paper's pose, hard long sleeves; IoU after 10 / 36 actions, "
+             "mean ± s.e.; paired difference of the IoU after 36 against λs = 0.", "",
+             "| λs | IoU after 10 | IoU after 36 | paired vs λs = 0 | scenes |", "| --- | --- | --- | --- | --- |"]
+    for ls, s, rows in results:
+        paired = "—"
+        if base is not None and ls != 0.0:
+            diff = paired_final_coverage(rows, "action_field", base[2], "action_field", "ious")
+            paired = f"{diff[0].difference:+.3f} ± {diff[0].se:.3f}" if diff else "—"
+        lines.append(f"| {ls:g} | {s.iou_early:.3f} ± {s.iou_early_se:.3f} | {s.iou_late:.3f} ± {s.iou_late_se:.3f} "
+                     f"| {paired} | {s.n} |")
+    lines += ["", "Paper (its simulator): λs 0 / 1 / 10 / 25 / 100: 0.482 / 0.506 / 0.530 / 0.560 / 0.537 after 10, "
+              "0.536 / 0.557 / 0.612 / 0.621 / 0.573 after 36."]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    _plot(results, out.with_suffix(".png"))
+    typer.echo("\n".join(lines))
+    typer.echo(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.png')}")
+
+
+def _plot(results, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paper = {0: (0.482, 0.536), 1: (0.506, 0.557), 10: (0.530, 0.612), 25: (0.560, 0.621), 100: (0.537, 0.573)}
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    xs = [str(f"{ls:g}") for ls, _, _ in results]
+    ax.errorbar(xs, [s.iou_late for _, s, _ in results], yerr=[s.iou_late_se for _, s, _ in results], marker="o",
+                capsize=3, label="this cell, after 36")
+    ax.errorbar(xs, [s.iou_early for _, s, _ in results], yerr=[s.iou_early_se for _, s, _ in results], marker="s",
+                capsize=3, label="this cell, after 10")
+    known = [(str(f"{ls:g}"), paper[ls]) for ls, _, _ in results if ls in paper]
+    if known:
+        ax.plot([k for k, _ in known], [v[1] for _, v in known], "k--", marker="x", label="paper, after 36")
+    ax.set_xlabel("λs (shape-loss weight)")
+    ax.set_ylabel("IoU with the target")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
