@@ -150,4 +150,12 @@ def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: st
     if not weights.exists():
         raise ConfigError(f"no alignment checkpoint for {name} at {weights}; train one (docs/alignment.md) "
                           "and pass it with --checkpoint, or use --policy heuristic")
+    if policy_kind(name).network == "action_field":
+        from policies.action_field import ActionFieldPolicy
+
+        # One image, not the mirror average: a left-right mirror turns the target (neck to the right) into
+        # another one, so the mirrored field would pull towards a target the trial does not have.
+        policy = ActionFieldPolicy.from_checkpoint(weights, mirror_average=False, backend=backend)
+        policy.name = name
+        return for_alignment(policy)
     return for_alignment(make_policy(name, seed, weights, backend))

@@ -45,7 +45,7 @@ def shape_loss(
     from policies.train_config import load_train_config
     from robot_app.datagen import scene_targets
     from robot_app.evaluation import EvalConfig, evaluate, paired_final_coverage
-    from robot_app.alignment_report import summarize_alignment
+    from robot_app.alignment_report import summarize_alignment, write_alignment_reports
 
     weights = _lambdas(lambdas)
     results = []
@@ -59,6 +59,7 @@ def shape_loss(
                                  checkpoint=str(last))
         typer.echo(f"λs = {ls:g}: evaluating in {evals / tag}")
         rows = evaluate(evals / tag, eval_config)
+        write_alignment_reports(evals / tag, rows, eval_config)  # the model card of an exported λs reads them
         summary = summarize_alignment(rows, eval_config)[0]
         results.append((ls, summary, rows))
     base = next((r for r in results if r[0] == 0.0), None)

@@ -271,5 +271,17 @@ def test_the_shape_loss_ablation_trains_evaluates_and_tabulates_each_weight(tmp_
     for tag in ("ls0", "ls25"):
         rows = [json.loads(line) for line in (tmp_path / "ev" / tag / "results.jsonl").read_text().splitlines()]
         assert len(rows) == 1 and len(rows[0]["ious"]) == 2
+        assert (tmp_path / "ev" / tag / "results.md").exists()
     bad = cli("ablation", "shape-loss", "--data", str(store), "--lambdas", "-1")
     assert bad.returncode != 0 and "non-negative" in bad.stderr
+
+
+def test_learned_alignment_policies_take_the_one_image_pass():
+    from policies.registry import make_policy
+
+    # A left-right mirror changes the target pose: mirror-averaging would mix two targets' fields.
+    policy = make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt", task="align")
+    assert policy.name == "action_field" and policy.mirror_average is False and hasattr(policy, "set_target")
+    assert make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt").mirror_average
+    with pytest.raises(ConfigError, match="no alignment checkpoint"):
+        make_policy("spatial_action_map", task="align")
