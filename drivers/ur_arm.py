@@ -131,11 +131,14 @@ SAFETY_MODES = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 
 
 class URArm(ConnectedInWith):
     def __init__(self, config: URConfig = URConfig(), interfaces: Callable[[str], tuple[Any, Any]] = _default_interfaces,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.perf_counter) -> None:
         self.config = config
         self.identity = f"{config.model}:{config.ip}"
         self._interfaces = interfaces
         self._sleep = sleep
+        # The robot's time: the wall clock on a real arm; a simulated arm passes its own, which a busy
+        # computer slows down, so that the slide's time bound means the same on both.
+        self._clock = clock
         self.control: Any = None
         self.receive: Any = None
         self.kinematics = URKinematics(config.model, pose_to_matrix(config.tcp_offset))
@@ -320,7 +323,7 @@ class URArm(ConnectedInWith):
             wrench = [0.0, 0.0, -command.press_force_n, 0.0, 0.0, 0.0]
             limits = [0.05, 0.05, 0.05, 0.5, 0.5, 0.5]
             velocity = [float(unit[0] * c.slide_speed_m_s), float(unit[1] * c.slide_speed_m_s), 0.0, 0.0, 0.0, 0.0]
-            t_begin = time.perf_counter()
+            t_begin = self._clock()
             # Bounded in time and in control periods: a tip held back by cloth never slides on forever.
             max_time_s = length / c.slide_speed_m_s * c.slide_time_factor + c.slide_time_margin_s
             max_periods = int(np.ceil(max_time_s / c.period_s))
@@ -331,7 +334,7 @@ class URArm(ConnectedInWith):
                 self.control.kickWatchdog()
                 pose = np.asarray(self.receive.getActualTCPPose())
                 force = np.asarray(self.receive.getActualTCPForce())
-                times.append(time.perf_counter() - t_begin)
+                times.append(self._clock() - t_begin)
                 forces.append(float(abs(force[2])))
                 tcps.append(pose[:3])
                 state = self.stop_state()
@@ -347,7 +350,7 @@ class URArm(ConnectedInWith):
                 slid = float(np.dot(pose[:2] - start_xy, unit))
                 if slid >= length:
                     break
-                if time.perf_counter() - t_begin > max_time_s:
+                if self._clock() - t_begin > max_time_s:
                     raise SafetyError(f"the slide took over {max_time_s:.1f} s for {length:.3f} m (slid {slid:.3f} m); "
                                       "aborted and the tip lifted")
                 self.control.waitPeriod(t_period)

@@ -364,6 +364,11 @@ class SimRTDE:
         return True
 
 
+def standin_clock(standin: SimRTDE):
+    """The stand-in robot's clock: the simulation's time, which its control periods advance."""
+    return lambda: float(standin.cell.data.time)
+
+
 def standin_interfaces(standin: SimRTDE):
     """An ``interfaces`` factory for URArm that hands out the stand-in."""
 

@@ -19,9 +19,10 @@ def arm_check(
     if ip == "sim":
         from mock_hardware.cell import SimCell
         from mock_hardware.garments import catalogue_outline
-        from mock_hardware.ur_standin import SimRTDE, standin_config, standin_interfaces
+        from mock_hardware.ur_standin import SimRTDE, standin_clock, standin_config, standin_interfaces
 
-        arm = URArm(standin_config(), standin_interfaces(SimRTDE(SimCell(catalogue_outline("towel")))))
+        standin = SimRTDE(SimCell(catalogue_outline("towel")))
+        arm = URArm(standin_config(), standin_interfaces(standin), clock=standin_clock(standin))
     else:
         arm = URArm(URConfig(ip=ip, model=model))
     with arm:

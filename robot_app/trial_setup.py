@@ -102,10 +102,11 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
         import numpy as np
 
         from drivers.ur_arm import URArm
-        from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, parse_faults, standin_config, standin_interfaces
+        from mock_hardware.ur_standin import (T_WORLD_BASE, SimRTDE, parse_faults, standin_clock, standin_config,
+                                              standin_interfaces)
 
         rtde = SimRTDE(cell, parse_faults(list(setup.inject)))
-        arm = URArm(standin_config(press_force_n=config.press_force_n), standin_interfaces(rtde))
+        arm = URArm(standin_config(press_force_n=config.press_force_n), standin_interfaces(rtde), clock=standin_clock(rtde))
         arm.standin = rtde  # what the test of a fault reads back: force mode, tip height
         T_base_camera = np.linalg.inv(T_WORLD_BASE) @ camera.T_base_camera
     else:
