@@ -90,9 +90,12 @@ def run_trial(
     check_trial_folder(folder, overwrite)
     config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
                          repeat_min_gain=plateau_epsilon, reobserve_after_force_limit=reobserve_after_force_limit)
+    own_target = task == "align" and (pose is not None or target_mask is not None)
     if policy == "auto":
-        policy = "action_field" if checkpoint or task_checkpoint("action_field", task).exists() else "heuristic"
-    if task == "align" and (pose is not None or target_mask is not None) and policy in learned([policy]):
+        # The shipped alignment model knows the paper's pose only: a pose of the user's goes to the heuristic.
+        learned_ok = (checkpoint or task_checkpoint("action_field", task).exists()) and not own_target
+        policy = "action_field" if learned_ok else "heuristic"
+    if own_target and policy in learned([policy]):
         raise ConfigError(f"the {policy} alignment model was trained for the paper's target pose only; "
                           "align to a pose of your own with --policy heuristic (or oracle on the simulated cell)")
     chosen = make_policy(policy, seed, checkpoint, backend, task)
