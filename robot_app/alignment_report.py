@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.evaluation import EvalConfig, _mean_se, _ordered, coverage_at
+from robot_app.evaluation import EvalConfig, _mean_se, _ordered, coverage_at, plot_curves
 
 # SPEC section 5: IoU after 10 / 36 actions (Cloth Funnels and the action field at 36 only).
 PAPER_ALIGNMENT = {
@@ -116,29 +116,6 @@ def write_alignment_reports(out: Path, rows: list[dict], config: EvalConfig) -> 
                              f"{s.iou_early_se:.4f}", f"{s.iou_late:.4f}", f"{s.iou_late_se:.4f}",
                              f"{s.final_coverage:.4f}", f"{s.decision_ms:.2f}", s.errors])
     plot = out / "iou_vs_step.png"
-    _plot(summaries, plot)
+    plot_curves(summaries, plot, "mean IoU with the target", "alignment: ")
     return [md, out / "results.csv", out / "results.json", plot]
 
-
-def _plot(summaries: list[AlignmentSummary], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
-    if not tasks:
-        return
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 3.5), squeeze=False, sharey=True)
-    for ax, (c, d) in zip(axes[0], tasks):
-        for s in summaries:
-            if (s.category, s.difficulty) == (c, d) and s.curve:
-                ax.plot(range(len(s.curve)), s.curve, marker="o", ms=2, label=f"{s.policy} (n={s.n})")
-        ax.set_title(f"alignment: {c}, {d}")
-        ax.set_xlabel("actions")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)
-    axes[0][0].set_ylabel("mean IoU with the target")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -455,17 +455,18 @@ def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]
             writer.writerow([s.policy, s.category, s.difficulty, s.n, f"{s.initial:.4f}", f"{s.after_3:.4f}",
                              f"{s.after_3_se:.4f}", f"{s.final:.4f}", f"{s.final_se:.4f}", f"{s.decision_ms:.2f}", s.errors])
     plot = out / "coverage_vs_step.png"
-    _plot(summaries, config, plot)
+    plot_curves(summaries, plot, "mean coverage")
     return [md, tables, out / "results.csv", out / "results.json", plot]
 
 
-def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
+def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> None:
+    """One panel per task (category, difficulty): each policy's mean ``curve`` against actions."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = _tasks_of(summaries)
+    tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
     if not tasks:
         return
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False, sharey=True)
@@ -473,11 +474,11 @@ def _plot(summaries: list[CellSummary], config: EvalConfig, path: Path) -> None:
         for s in summaries:
             if (s.category, s.difficulty) == (c, d) and s.curve:
                 ax.plot(range(len(s.curve)), s.curve, marker="o", ms=3, label=f"{s.policy} (n={s.n})")
-        ax.set_title(f"{c}, {d}")
+        ax.set_title(f"{title}{c}, {d}")
         ax.set_xlabel("actions")
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)  # in every panel: the scene counts differ from cell to cell
-    axes[0][0].set_ylabel("mean coverage")
+        ax.legend(loc="best", fontsize=7)  # in every panel: the scene counts differ from task to task
+    axes[0][0].set_ylabel(ylabel)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -71,13 +71,13 @@ class PullTrier:
                  objective: Objective | None = None) -> None:
         self.cell, self.arm, self.mapper = cell, arm, mapper
         self.press_force_n = press_force_n
-        self.objective = objective or cell.coverage  # what each tried pull is ranked by
+        self.objective = objective  # what each tried pull is ranked by; None: coverage
 
     def try_all(self, proposals: Sequence[tuple[PullAction, int]]) -> list[Outcome]:
         """Each proposal run from the same state; refused ones (off the table, unreachable) are left out."""
         before = self.cell.snapshot()
         coverage_before = self.cell.coverage()
-        objective_before = coverage_before if self.objective == self.cell.coverage else self.objective()
+        objective_before = None if self.objective is None else self.objective()
         outcomes = []
         for action, proposer in proposals:
             # Every try starts from the restored state, the first too: a restored state is not bit-for-bit
@@ -90,7 +90,7 @@ class PullTrier:
                 self.cell.restore(before)
                 continue
             coverage_delta = self.cell.coverage() - coverage_before
-            gain = coverage_delta if self.objective == self.cell.coverage else self.objective() - objective_before
+            gain = coverage_delta if self.objective is None else self.objective() - objective_before
             outcomes.append(Outcome(action, proposer, coverage_delta, self.cell.snapshot(), command, result, gain))
             self.cell.restore(before)
         return outcomes

@@ -183,9 +183,8 @@ class TrialRunner:
         stop_reason = "interrupted"
         try:
             frame, seg, cov, t = self._observe()
-            self._log_observation(record, log, 0, frame, seg, cov, t, None, None)
+            self._log_observation(record, log, 0, frame, seg, cov, t, None, None, self._append_iou(ious, seg.mask))
             coverages.append(cov)
-            self._append_iou(ious, seg.mask)
             timings.append(t)
             self.echo(f"step  0  coverage {cov:.3f}" + (f"  IoU {ious[-1]:.3f}" if ious else ""))
             while (reason := self.config.stop.reason(progress, actions)) is None:
@@ -212,12 +211,12 @@ class TrialRunner:
                 frame, seg, cov, t = self._observe()
                 t.update(policy=policy_ms, execute=execute_ms)
                 coverages.append(cov)
-                self._append_iou(ious, seg.mask)
+                alignment = self._append_iou(ious, seg.mask)
                 timings.append(t)
                 if progress[-1] - progress[-2] < self.config.repeat_min_gain:
                     self._unproductive.append((executed[0].x_px, executed[0].y_px))
                 log.decision(step, None, seg.mask, [], executed[0])
-                self._log_observation(record, log, step, frame, seg, cov, t, executed[0], executed)
+                self._log_observation(record, log, step, frame, seg, cov, t, executed[0], executed, alignment)
                 aligned = f"  IoU {ious[-1]:.3f} ({ious[-1] - ious[-2]:+.3f})" if ious else ""
                 self.echo(
                     f"step {step:2d}  coverage {cov:.3f} ({cov - coverages[-2]:+.3f}){aligned}  "
@@ -255,9 +254,12 @@ class TrialRunner:
             log.close()
         return TrialResult(self.folder, coverages, stop_reason, actions, timings, ious)
 
-    def _append_iou(self, ious: list[float], mask: np.ndarray) -> None:
-        if self.target_mask is not None:
-            ious.append(iou(mask, self.target_mask))
+    def _append_iou(self, ious: list[float], mask: np.ndarray) -> float | None:
+        """Alignment: the IoU with the target, appended to ``ious`` and returned; None for smoothing."""
+        if self.target_mask is None:
+            return None
+        ious.append(iou(mask, self.target_mask))
+        return ious[-1]
 
     def _safe_state(self, record: TrialRecordWriter) -> dict:
         """Clear pose (force mode off and straight up first, in the driver), then disconnect.
@@ -285,12 +287,13 @@ class TrialRunner:
             out["abort"] = safe_state
         return out
 
-    def _log_observation(self, record, log, step, frame, seg, cov, timings, action, executed) -> None:
+    def _log_observation(self, record, log, step, frame, seg, cov, timings, action, executed,
+                         iou_now: float | None = None) -> None:
         log.observation(step, frame, seg.mask, cov, timings)
         entry: dict = {"step": step, "coverage": cov, "timings_ms": timings, "touches_border": seg.touches_border}
-        if self.target_mask is not None:
-            entry["iou"] = iou(seg.mask, self.target_mask)
-            log.alignment(step, self.target_mask, entry["iou"])
+        if iou_now is not None:
+            entry["iou"] = iou_now
+            log.alignment(step, self.target_mask, iou_now)
         if self.truth_coverage is not None:
             entry["coverage_truth"] = self.truth_coverage()
         if seg.touches_border:
