@@ -15,10 +15,9 @@ import shutil
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_app.alignment_report import alignment_table, write_alignment_reports  # noqa: E402
-from robot_app.evaluation import EvalConfig, read_results  # noqa: E402
+from robot_app.alignment_report import alignment_table, write_alignment_reports
+from robot_app.evaluation import EvalConfig, read_results
 
 
 def main() -> None:

@@ -12,21 +12,19 @@ import argparse
 import csv
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from drivers.errors import RobotAppError  # noqa: E402
-from drivers.types import PullCommand  # noqa: E402
-from drivers.ur_arm import URArm  # noqa: E402
-from mock_hardware.drivers import MockArm  # noqa: E402
-from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_config, standin_interfaces  # noqa: E402
-from robot_app.sim_setup import make_sim_cell  # noqa: E402
+from drivers.errors import RobotAppError
+from drivers.types import PullCommand
+from drivers.ur_arm import URArm
+from mock_hardware.drivers import MockArm
+from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_config, standin_interfaces
+from robot_app.sim_setup import make_sim_cell
 
 
 def outward_pulls(cell, rng: np.random.Generator, n: int, distance_m: float) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -7,16 +7,14 @@ import argparse
 import csv
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from mock_hardware.cell import SimCell  # noqa: E402
-from mock_hardware.crumple import crumple  # noqa: E402
-from mock_hardware.garments import catalogue_outline  # noqa: E402
+from mock_hardware.cell import SimCell
+from mock_hardware.crumple import crumple
+from mock_hardware.garments import catalogue_outline
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)

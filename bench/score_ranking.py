@@ -9,16 +9,14 @@ regret, and the same share for a pull drawn at random (what training reports eac
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from policies.checkpoint import load_checkpoint  # noqa: E402
-from policies.store import DataStore  # noqa: E402
-from policies.train import TrainConfig, TrainingData, ranking  # noqa: E402
+from policies.checkpoint import load_checkpoint
+from policies.store import DataStore
+from policies.train import TrainConfig, TrainingData, ranking
 
 
 class HeuristicScore:

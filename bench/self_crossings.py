@@ -12,23 +12,21 @@ from __future__ import annotations
 import argparse
 import ast
 import os
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's packages, not an installed one's
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from mock_hardware.benchmark import random_pull_on_garment  # noqa: E402
-from mock_hardware.cell import SimCell, SimulationError  # noqa: E402
-from mock_hardware.crumple import crumple  # noqa: E402
-from mock_hardware.garments import catalogue_outline  # noqa: E402
-from mock_hardware.intersections import LAYER_MIN_HOPS, crossing_separations, hop_distances  # noqa: E402
-from mock_hardware.physics import DEFAULT_PHYSICS  # noqa: E402
-from mock_hardware.pull import sim_pull  # noqa: E402
+from bench.sim import random_pull_on_garment
+from mock_hardware.cell import SimCell, SimulationError
+from mock_hardware.crumple import crumple
+from mock_hardware.garments import catalogue_outline
+from mock_hardware.intersections import LAYER_MIN_HOPS, crossing_separations, hop_distances
+from mock_hardware.physics import DEFAULT_PHYSICS
+from mock_hardware.pull import sim_pull
 
 
 def counts(cell: SimCell, hops: np.ndarray) -> tuple[int, int]:

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 import mock_hardware.cell as cell_module
-from mock_hardware.benchmark import random_pull_on_garment
+from bench.sim import random_pull_on_garment
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import catalogue_outline

@@ -7,17 +7,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from robot_app.trial_setup import SimTrialSetup, make_policy, sim_trial_runner  # noqa: E402
-from trials.record import read_record  # noqa: E402
-from trials.runner import TrialConfig  # noqa: E402
+from robot_app.trial_setup import SimTrialSetup, make_policy, sim_trial_runner
+from trials.record import read_record
+from trials.runner import TrialConfig
 
 
 class _KeepFrames:

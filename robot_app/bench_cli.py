@@ -20,7 +20,7 @@ def bench_sim(
     workers: Annotated[int, typer.Option(help="Also time this many parallel workers (0: skip).")] = 2,
 ) -> None:
     """Time crumpling, pulls, renders and labelled samples on this machine."""
-    from mock_hardware.benchmark import run_benchmark
+    from bench.sim import run_benchmark
 
     run_benchmark(samples=samples, garment=garment, vertices=vertices, workers=workers, echo=typer.echo)
 
@@ -69,7 +69,7 @@ def bench_policy(
 
     from mock_hardware.drivers import MockCamera
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
-    from policies.benchmark import bench_decision, matmul_gflops, network_share_ms
+    from bench.policy import bench_decision, matmul_gflops, network_share_ms
     from policies.checkpoint import load_checkpoint
     from policies.heuristic import HeuristicPolicy
     from policies.inference import resolve_backend
@@ -144,7 +144,7 @@ def bench_backends(
 ) -> None:
     """Do the runtimes choose the same pulls as torch fp32? Pixel distance, angle, and true gain where labelled."""
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
-    from policies.benchmark import decision_agreement
+    from bench.policy import decision_agreement
     from policies.store import PROPOSERS, DataStore
     from policies.train import held_out
 

@@ -1,4 +1,6 @@
-"""Imports run one way: robot_app -> trials -> {policies, calibration} -> drivers, and mock_hardware -> drivers."""
+"""Imports run one way: robot_app -> trials -> {policies, calibration} -> drivers, and mock_hardware -> drivers.
+
+bench (every benchmark) sits at the top beside robot_app: its command line is `robot-app bench`."""
 
 import ast
 from pathlib import Path
@@ -6,10 +8,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("robot_app", "trials", "policies", "calibration", "drivers", "mock_hardware")
+PACKAGES = ("robot_app", "bench", "trials", "policies", "calibration", "drivers", "mock_hardware")
 # What each package may import of the others (itself always).
 ALLOWED = {
     "robot_app": set(PACKAGES),
+    "bench": set(PACKAGES),
     "trials": {"policies", "calibration", "drivers"},
     "policies": {"calibration", "drivers"},
     "calibration": {"drivers"},

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mock_hardware.benchmark import random_pull_on_garment
+from bench.sim import random_pull_on_garment
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.garments import catalogue_outline
 from mock_hardware.intersections import hop_distances, layer_crossings
