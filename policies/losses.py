@@ -14,6 +14,7 @@ paper (it was grid-searched) and defaults to 1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -41,6 +42,18 @@ class LossWeights:
     # false): a proposed pull that hurts must be able to score low.
     # "none": every pull the same (the paper's text).
     score_weighting: str = "none"
+    # Listwise ranking term (ListNet) over each image's labelled pulls: the
+    # softmax of the scores at their start disks is pulled towards the
+    # softmax of their labels, both at temperature rank_temperature (label
+    # units, after score_scale). The pointwise term fits each pull's gain on
+    # its own; a policy only needs the best of a state's pulls scored highest,
+    # and expert data labels K pulls per state for exactly that. Pulls whose
+    # direction disagrees with the field's at their start by more than
+    # rank_max_angle_deg stay out of the list: the score there rates the
+    # field's own pull, not theirs. 0 disables it (the paper's losses).
+    lambda_rank: float = 0.0
+    rank_temperature: float = 0.1
+    rank_max_angle_deg: float = 60.0
 
 
 def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:
@@ -114,13 +127,36 @@ def _agreement_weights(out: dict[str, torch.Tensor], action: torch.Tensor, mode:
         return torch.ones(len(action), device=action.device)
     if mode != "field":
         raise ValueError(f"unknown score_weighting {mode!r}; use none or field")
+    return _field_agreement(out, action).clamp(min=0.0) ** 2
+
+
+def disk_scores(score: torch.Tensor, m_e: torch.Tensor) -> torch.Tensor:
+    """(B,) mean predicted score over each pull's enlarged action disk."""
+    return (score * m_e).sum(dim=(1, 2)) / m_e.sum(dim=(1, 2)).clamp(min=1.0)
+
+
+def listwise_ranking_loss(pred: torch.Tensor, label: torch.Tensor, group: torch.Tensor, keep: torch.Tensor,
+                          temperature: float) -> torch.Tensor:
+    """ListNet cross-entropy per group of pulls (one group per image), averaged over groups of two or more."""
+    losses = []
+    for g in torch.unique(group):
+        rows = (group == g) & keep
+        if int(rows.sum()) < 2:
+            continue
+        target = torch.softmax(label[rows] / temperature, dim=0)
+        losses.append(-(target * torch.log_softmax(pred[rows] / temperature, dim=0)).sum())
+    return torch.stack(losses).mean() if losses else pred.sum() * 0.0
+
+
+def _field_agreement(out: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+    """(B,) cosine between each pull's direction and the field's at its start pixel (not differentiated)."""
     B, H, W = out["sin"].shape
     rows = action[:, 1].round().long().clamp(0, H - 1)
     cols = action[:, 0].round().long().clamp(0, W - 1)
     batch = torch.arange(B, device=action.device)
     with torch.no_grad():
         pred = torch.atan2(out["sin"][batch, rows, cols], out["cos"][batch, rows, cols])
-        return torch.cos(action[:, 2] - pred).clamp(min=0.0) ** 2
+        return torch.cos(action[:, 2] - pred)
 
 
 def action_field_loss(
@@ -131,11 +167,14 @@ def action_field_loss(
     d_base_px: float,
     weights: LossWeights = LossWeights(),
     target_mask: torch.Tensor | None = None,
+    group: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """All terms and the total.
 
     ``action`` (B, 4): x_px, y_px, theta_rad, distance_px of the labelled
-    pull; ``score_label`` (B,): its gt_s.
+    pull; ``score_label`` (B,): its gt_s; ``group`` (B,): which image (state)
+    each pull belongs to, for the ranking term (without it every pull is its
+    own image and the term is 0).
     """
     garment_f = garment.float()
     m_e = enlarged_action_mask(action[:, :2], garment, weights.radius_px)
@@ -166,5 +205,12 @@ def action_field_loss(
         l_s = F.mse_loss(warped, target_mask.float())
         terms["L_shape"] = l_s
         total = total + weights.lambda_s * l_s
+    if weights.lambda_rank > 0:
+        keep = _field_agreement(out, action) >= math.cos(math.radians(weights.rank_max_angle_deg))
+        groups = group if group is not None else torch.arange(len(action), device=action.device)
+        l_rank = listwise_ranking_loss(disk_scores(out["score"], m_e), score_label, groups, keep,
+                                       weights.rank_temperature)
+        terms["L_rank"] = l_rank
+        total = total + weights.lambda_rank * l_rank
     terms["total"] = total
     return terms

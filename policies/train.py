@@ -336,7 +336,7 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
                 if grouped:
                     out = {k: v[b["image"]] for k, v in out.items()}
                 terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss,
-                                          b.get("target"))
+                                          b.get("target"), b.get("image"))
         if training:
             optimizer.zero_grad()
             terms["total"].backward()

@@ -157,3 +157,47 @@ def test_field_weighting_scores_the_pull_the_field_would_make():
     action_60 = torch.tensor([[4.0, 4.0, 0.0, 10.0], [4.0, 4.0, math.pi / 3, 10.0]])
     field_60 = action_field_loss(out, garment, action_60, label, 10.0, LossWeights(radius_px=1, score_weighting="field"))
     assert float(field_60["L_a"]) == pytest.approx((sl1(0.3) + 0.25 * sl1(0.2)) / 1.25)
+
+
+def _two_pulls_on_one_image(score_first: float, score_second: float):
+    """One 9x9 garment, a +x field, two +x pulls at (2, 4) and (6, 4) with the given scores on their disks."""
+    garment = torch.ones(2, 9, 9, dtype=torch.bool)
+    score = torch.zeros(2, 9, 9)
+    score[:, :, :4] = score_first
+    score[:, :, 4:] = score_second
+    out = {"score": score.requires_grad_(), "sin": torch.zeros(2, 9, 9), "cos": torch.ones(2, 9, 9),
+           "distance_px": torch.full((2, 9, 9), 10.0)}
+    action = torch.tensor([[2.0, 4.0, 0.0, 10.0], [6.0, 4.0, 0.0, 10.0]])
+    return out, garment, action
+
+
+def test_ranking_term_is_small_when_the_better_pull_scores_higher_and_pushes_it_up():
+    label = torch.tensor([0.4, 0.0])  # the first pull gained more
+    group = torch.tensor([0, 0])
+    w = LossWeights(radius_px=1, lambda_rank=1.0, rank_temperature=0.1)
+    right, garment, action = _two_pulls_on_one_image(0.4, 0.0)
+    wrong, _, _ = _two_pulls_on_one_image(0.0, 0.4)
+    l_right = action_field_loss(right, garment, action, label, 10.0, w, group=group)["L_rank"]
+    l_wrong = action_field_loss(wrong, garment, action, label, 10.0, w, group=group)["L_rank"]
+    # Scores that equal the labels leave only the target's own entropy (ListNet's minimum).
+    target = torch.softmax(label / 0.1, dim=0)
+    assert float(l_right) == pytest.approx(float(-(target * target.log()).sum()), rel=1e-4)
+    assert float(l_wrong) > 3.0
+    l_wrong.backward()
+    grad = wrong["score"].grad  # row i: the maps gathered for pull i (grouped training gathers one image's maps per pull)
+    assert float(grad[0, 4, 2]) < 0 < float(grad[1, 4, 6])  # descent raises the better pull's disk, lowers the other
+
+
+def test_ranking_term_compares_pulls_of_one_image_only_and_along_the_field():
+    out, garment, action = _two_pulls_on_one_image(0.0, 0.4)
+    label = torch.tensor([0.4, 0.0])
+    w = LossWeights(radius_px=1, lambda_rank=1.0)
+    # Each pull its own image (or no grouping given): nothing to rank.
+    assert float(action_field_loss(out, garment, action, label, 10.0, w, group=torch.tensor([0, 1]))["L_rank"]) == 0.0
+    assert float(action_field_loss(out, garment, action, label, 10.0, w)["L_rank"]) == 0.0
+    # A pull against the field (-x) leaves the list: one pull left, nothing to rank.
+    against = action.clone()
+    against[0, 2] = math.pi
+    assert float(action_field_loss(out, garment, against, label, 10.0, w, group=torch.tensor([0, 0]))["L_rank"]) == 0.0
+    # Off by default: the paper's losses.
+    assert "L_rank" not in action_field_loss(out, garment, action, label, 10.0, LossWeights(radius_px=1))
