@@ -116,11 +116,11 @@ class CellPhysics:
         return min(self.flex_radius_m, min_element_separation_m / (2 * FLAT_CONTACT_SPARE))
 
 
-# Which cell made a result: 1 until Dec 14 (Triangle's quality meshes, no
-# air drag, pointed crotches); 2 from Dec 15 (even meshes, air drag, a
-# crotch gap in trousers); 3 later on Dec 15 (pulls and crumples that end
+# The version of the simulated cell's physics and meshes that made a result:
+# 1 (Triangle's quality meshes, no air drag, pointed crotches), 2 (even
+# meshes, air drag, a crotch gap in trousers), 3 (pulls and crumples that end
 # unphysically run again at finer steps, refine.py). Stores and evaluation
-# folders record it.
+# folders record it, and refuse to mix versions.
 CELL_VERSION = 3
 
 # Flat, non-adjacent elements must lie this many collision thicknesses apart.

@@ -52,14 +52,21 @@ def shape_loss(
     for ls in weights:
         tag = f"ls{ls:g}"
         cfg = load_train_config(config, {"lambda_s": ls, "epochs": epochs})
-        typer.echo(f"λs = {ls:g}: training in {runs / tag}")
-        last = train(data, runs / tag, cfg, progress=typer.echo, init_from=init_from, target_provider=scene_targets)
+        last = runs / tag / "last.pt"
         eval_config = EvalConfig(policies=("action_field",), categories=("long_sleeve",), difficulties=("hard",),
                                  scenes=scenes, max_actions=max_actions, plateau_actions=10, workers=workers, task="align",
                                  checkpoint=str(last))
-        typer.echo(f"λs = {ls:g}: evaluating in {evals / tag}")
-        rows = evaluate(evals / tag, eval_config)
-        write_alignment_reports(evals / tag, rows, eval_config)  # the model card of an exported λs reads them
+        finished = finished_rows(evals / tag, eval_config)
+        if finished is not None and not last.exists():
+            # Its training folder is gone (another machine) but its evaluation is whole: reuse it, do not retrain.
+            typer.echo(f"λs = {ls:g}: reading the finished evaluation in {evals / tag} ({runs / tag} holds no model)")
+            rows = finished
+        else:
+            typer.echo(f"λs = {ls:g}: training in {runs / tag}")
+            last = train(data, runs / tag, cfg, progress=typer.echo, init_from=init_from, target_provider=scene_targets)
+            typer.echo(f"λs = {ls:g}: evaluating in {evals / tag}")
+            rows = evaluate(evals / tag, eval_config)
+            write_alignment_reports(evals / tag, rows, eval_config)  # the model card of an exported λs reads them
         summary = summarize_alignment(rows, eval_config)[0]
         results.append((ls, summary, rows))
     base = next((r for r in results if r[0] == 0.0), None)
@@ -80,6 +87,24 @@ def shape_loss(
     _plot(results, out.with_suffix(".png"))
     typer.echo("\n".join(lines))
     typer.echo(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.png')}")
+
+
+def finished_rows(folder: Path, config) -> list[dict] | None:
+    """The action-field rows of a whole alignment evaluation in ``folder`` made with ``config``'s
+    outcome settings (scenes, actions, physics), or None when any is missing or differs."""
+    import json
+
+    from robot_app.evaluation import read_results
+
+    path = folder / "config.json"
+    if not path.exists():
+        return None
+    before = json.loads(path.read_text())
+    same = all(before.get(key) == getattr(config, key)
+               for key in ("task", "max_actions", "plateau_actions", "first_seed", "cell_version", "backend"))
+    rows = [r for r in read_results(folder) if r.get("policy") == "action_field" and r.get("difficulty") == "hard"
+            and r.get("category") == "long_sleeve" and r.get("seed", -1) - config.first_seed in range(config.scenes)]
+    return rows if same and len(rows) == config.scenes else None
 
 
 def _plot(results, path: Path) -> None:

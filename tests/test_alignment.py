@@ -285,3 +285,27 @@ def test_learned_alignment_policies_take_the_one_image_pass():
     assert make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt").mirror_average
     with pytest.raises(ConfigError, match="no alignment checkpoint"):
         make_policy("spatial_action_map", task="align")
+
+
+def test_the_ablation_reuses_a_whole_evaluation_whose_model_is_gone_and_only_that(tmp_path):
+    import json
+
+    from robot_app.ablation_cli import finished_rows
+    from robot_app.evaluation import EvalConfig
+
+    config = EvalConfig(policies=("action_field",), categories=("long_sleeve",), scenes=2, max_actions=36,
+                        plateau_actions=10, task="align")
+    folder = tmp_path / "ls0"
+    folder.mkdir()
+    settings = {k: getattr(config, k) for k in ("task", "max_actions", "plateau_actions", "first_seed", "cell_version",
+                                                 "backend")}
+    (folder / "config.json").write_text(json.dumps(settings))
+    row = {"policy": "action_field", "category": "long_sleeve", "difficulty": "hard", "ious": [0.1, 0.2]}
+    (folder / "results.jsonl").write_text(json.dumps({**row, "seed": config.first_seed}) + "\n")
+    assert finished_rows(folder, config) is None  # one of two scenes: not whole
+    with (folder / "results.jsonl").open("a") as fh:
+        fh.write(json.dumps({**row, "seed": config.first_seed + 1}) + "\n")
+    assert len(finished_rows(folder, config)) == 2
+    (folder / "config.json").write_text(json.dumps({**settings, "max_actions": 10}))
+    assert finished_rows(folder, config) is None  # made with another action budget
+    assert finished_rows(tmp_path / "missing", config) is None
