@@ -1,0 +1,101 @@
+"""How much of a pull's coverage gain a policy could know: the same pull nudged slightly, from the same state.
+
+    python bench/gain_noise.py --scenes 8 --out results/benchmarks/gain_noise.txt
+
+For each hard long sleeve (seeds from --first-seed, outside the training and evaluation ranges) it takes the
+action field's top four and the heuristic's top two pulls of the fresh crumple, and runs each as given and
+nudged --nudges times (start +-1 policy pixel, direction +-3 degrees, length +-3 %), every run from the same
+restored snapshot. A policy sees the image, and an image cannot tell a pull from its nudge: the spread of gains
+among the nudges of one pull is noise no policy can rank by; the spread between different pulls of one state is
+what ranking can win. The oracle picks its best of 16 on both at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from calibration.table_mapping import TableMapper
+from drivers.types import PullAction
+from mock_hardware.cell import SimulationError
+from mock_hardware.drivers import MockCamera
+from policies.action_field import ActionFieldPolicy
+from policies.geometry import PolicyImageSpec
+from policies.heuristic import HeuristicPolicy
+from robot_app.oracle import OracleArm, PullTrier
+from robot_app.sim_setup import make_sim_cell
+
+
+def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float) -> PullAction:
+    return PullAction(action.x_px + rng.uniform(-pixel_px, pixel_px), action.y_px + rng.uniform(-pixel_px, pixel_px),
+                      action.theta_rad + np.radians(rng.uniform(-3.0, 3.0)),
+                      action.distance_px * rng.uniform(0.97, 1.03), action.score)
+
+
+def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy
+                ) -> list[list[float]] | None:
+    """Per candidate pull: its gain as given, then its nudges' gains (None if the crumple diverged)."""
+    try:
+        cell = make_sim_cell("long_sleeve", None, "hard", seed)
+    except SimulationError:
+        return None
+    camera = MockCamera(cell)
+    try:
+        frame, mask = camera.capture(), camera.ground_truth_mask()
+        pixel_px = camera.intrinsics.width / PolicyImageSpec(128, 96).width  # one policy pixel in the camera image
+        pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
+        trier = PullTrier(cell, OracleArm(cell), TableMapper(camera.intrinsics, camera.T_base_camera), 3.0)
+        rng = np.random.default_rng([seed, 5])
+        out = []
+        for pull in pulls:
+            tries = [pull] + [nudged(pull, rng, pixel_px) for _ in range(nudges)]
+            outcomes = trier.try_all([(a, 0) for a in tries])
+            if len(outcomes) == len(tries):
+                out.append([o.coverage_delta for o in outcomes])
+        return out
+    except SimulationError:
+        return None
+    finally:
+        camera.disconnect()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=8)
+    parser.add_argument("--first-seed", type=int, default=3_000_000)
+    parser.add_argument("--nudges", type=int, default=4)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    field, heuristic = ActionFieldPolicy.from_checkpoint(threads=1, backend="torch"), HeuristicPolicy()
+    within, between, best_minus_mean, lines = [], [], [], []
+    for seed in range(args.first_seed, args.first_seed + args.scenes):
+        gains = scene_gains(seed, args.nudges, field, heuristic)
+        if not gains or len(gains) < 2:
+            lines.append(f"seed {seed}: skipped (diverged or refused)")
+            continue
+        g = np.array(gains)  # (pulls, 1 + nudges)
+        within.append(float(np.mean(g.std(axis=1, ddof=1))))
+        between.append(float(g.mean(axis=1).std(ddof=1)))
+        best_minus_mean.append(float(g.max() - g.mean()))
+        lines.append(f"seed {seed}: gains as given {np.round(g[:, 0], 3).tolist()}; sd over nudges of each pull "
+                     f"{np.round(g.std(axis=1, ddof=1), 3).tolist()}")
+        print(lines[-1], flush=True)
+    summary = [
+        f"{len(within)} hard long sleeves, {args.nudges} nudges per pull (start +-1 policy px, +-3 deg, +-3 %), "
+        "6 pulls a state (action field top 4, heuristic top 2)",
+        f"sd of a pull's gain over its nudges (noise no image can rank): {statistics.mean(within):.4f}",
+        f"sd of the mean gain between a state's pulls (what ranking can win): {statistics.mean(between):.4f}",
+        f"best try of a state minus its mean (what a best-of-all-tries oracle gets): {statistics.mean(best_minus_mean):.4f}",
+    ]
+    print("\n".join(summary))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(f"$ python bench/gain_noise.py --scenes {args.scenes} --first-seed {args.first_seed} "
+                            f"--nudges {args.nudges}\n" + "\n".join(lines + summary) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""Can a state's best pull be told from the image? Rankers of an expert store's labelled pulls, state by state.
+
+    python bench/pull_predictability.py --store data/long_sleeve_expert --out results/benchmarks/pull_predictability.txt
+
+Each labelled state of the store holds K pulls with their true coverage gains. On held-out states (30 % of the
+seeds by default; a trained --checkpoint must not have seen them: training holds out 10 %, the same draw, so
+give --val-fraction 0.1 for a model trained on the store) every ranker picks one pull per state; the table gives how often it is within 0.01 of the state's best
+and the mean gain of what it picks, among all K pulls and among the action field's own proposals only (the
+choice the policy's score has to make). Rankers: single geometric features of the pull (how radially outward
+it points, the heuristic's score at its start, ...), gradient boosting on all of them (needs scikit-learn,
+not a dependency of the project: `pip install scikit-learn`), and the score of each --checkpoint at the
+pull's start pixel (one-image pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from policies.heuristic import HeuristicPolicy
+from policies.store import PROPOSERS, DataStore
+from policies.train import held_out
+
+FEATURES = ("radius", "outwardness", "length", "depth", "heuristic_score", "end_on_garment", "path_on_garment",
+            "brightness")
+
+
+def pull_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, len(FEATURES)): lengths in units of the garment's equivalent radius, outwardness the cosine between
+    the pull and the direction from the garment's centroid to its start."""
+    heuristic = HeuristicPolicy()
+    h, w = scenes["mask"].shape[1:]
+    per_scene = []
+    for mask, rgb in zip(scenes["mask"], scenes["rgb"]):
+        ys, xs = np.nonzero(mask)
+        depth = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
+        per_scene.append((mask, ys.mean(), xs.mean(), np.sqrt(mask.sum() / np.pi), depth,
+                          heuristic.act(None, mask).field.score, rgb.astype(np.float32).mean(-1)))
+    t = np.linspace(0.0, 1.0, 12)
+    rows = []
+    for scene, (x0, y0, theta, d) in zip(samples["scene"], samples["action"]):
+        mask, cy, cx, radius, depth, h_score, gray = per_scene[int(scene)]
+        c, r = int(np.clip(round(x0), 0, w - 1)), int(np.clip(round(y0), 0, h - 1))
+        vx, vy = x0 - cx, y0 - cy
+        path_c = np.clip(np.round(x0 + t * d * np.cos(theta)).astype(int), 0, w - 1)
+        path_r = np.clip(np.round(y0 + t * d * np.sin(theta)).astype(int), 0, h - 1)
+        rows.append([np.hypot(vx, vy) / radius, (np.cos(theta) * vx + np.sin(theta) * vy) / max(np.hypot(vx, vy), 1e-6),
+                     d / radius, depth[r, c] / radius, h_score[r, c], float(mask[path_r[-1], path_c[-1]]),
+                     float(mask[path_r, path_c].mean()), gray[r, c] / 255.0])
+    return np.asarray(rows, np.float64)
+
+
+def pick_quality(score: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: np.ndarray) -> tuple[float, float, int]:
+    """(share within 0.01 of the best, mean gain picked, states) when each state of ``rows`` takes its top-scored pull."""
+    hits, picked = [], []
+    for s in np.unique(state[rows]):
+        idx = rows[state[rows] == s]
+        if len(idx) < 2:
+            continue
+        best = idx[np.argmax(score[idx])]
+        hits.append(gain[best] >= gain[idx].max() - 0.01)
+        picked.append(gain[best])
+    return float(np.mean(hits)), float(np.mean(picked)), len(hits)
+
+
+def network_scores(checkpoint: Path, rgb: np.ndarray, samples: dict[str, np.ndarray]) -> np.ndarray:
+    """Each pull's score: the checkpoint's score map of its state at its start pixel."""
+    import torch
+
+    from policies.checkpoint import load_checkpoint
+    from policies.map_figure import predict_maps
+
+    net, _ = load_checkpoint(checkpoint, kind="action_field")
+    with torch.inference_mode():
+        maps = np.concatenate([predict_maps(net, rgb[i : i + 32])["score"] for i in range(0, len(rgb), 32)])
+    h, w = maps.shape[1:]
+    cols = np.clip(np.round(samples["action"][:, 0]).astype(int), 0, w - 1)
+    rows = np.clip(np.round(samples["action"][:, 1]).astype(int), 0, h - 1)
+    return maps[samples["scene"], rows, cols]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", type=Path, required=True)
+    parser.add_argument("--checkpoint", type=Path, action="append", default=[],
+                        help="an action-field checkpoint whose score ranks too (repeat)")
+    parser.add_argument("--val-fraction", type=float, default=0.3, help="share of seeds held out (training's draw)")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    store = DataStore.open(args.store)
+    scenes, samples = store.read_scenes(), store.read_samples()
+    X, gain, state = pull_features(scenes, samples), samples["coverage_delta"].astype(np.float64), samples["scene"]
+    val = held_out(scenes["seed"], args.val_fraction, 0)[state]
+    rankers = {name: X[:, k] for k, name in enumerate(FEATURES)}
+    rankers["-depth"] = -X[:, FEATURES.index("depth")]
+    try:
+        from sklearn.ensemble import HistGradientBoostingRegressor
+
+        model = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.05, max_leaf_nodes=15, min_samples_leaf=40)
+        rankers["boosting (all features)"] = model.fit(X[~val], gain[~val]).predict(X)
+    except ImportError:
+        print("scikit-learn is not installed: the boosting row is left out (pip install scikit-learn)")
+    for checkpoint in args.checkpoint:
+        rankers[f"score of {checkpoint}"] = network_scores(checkpoint, scenes["rgb"], samples)
+    rng = np.random.default_rng(0)
+    rankers["random pick"] = rng.random(len(gain))
+    field = samples["proposer"] == PROPOSERS.index("action_field")
+    sets = (("all pulls", np.flatnonzero(val)), ("the action field's proposals", np.flatnonzero(val & field)))
+    lines = [f"{args.store}: {len(np.unique(state[val]))} held-out states, {int(val.sum())} labelled pulls", "",
+             "| ranker | " + " | ".join(f"{n}: within 0.01 / gain picked" for n, _ in sets) + " |",
+             "| --- | " + " | ".join("---" for _ in sets) + " |"]
+    for name, score in rankers.items():
+        cells = [f"{w:.0%} / {g:+.4f}" for w, g, _ in (pick_quality(score, gain, state, rows) for _, rows in sets)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    best = [np.mean([gain[rows[state[rows] == s]].max() for s in np.unique(state[rows])]) for _, rows in sets]
+    mean = [np.mean([gain[rows[state[rows] == s]].mean() for s in np.unique(state[rows])]) for _, rows in sets]
+    lines.append("| the state's best (an oracle) | " + " | ".join(f"100% / {b:+.4f}" for b in best) + " |")
+    lines.append("| the state's mean | " + " | ".join(f"— / {m:+.4f}" for m in mean) + " |")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        command = " ".join([f"python bench/pull_predictability.py --store {args.store}"]
+                           + [f"--checkpoint {c}" for c in args.checkpoint] + [f"--val-fraction {args.val_fraction:g}"])
+        args.out.write_text(f"$ {command}\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main()
