@@ -57,9 +57,9 @@ def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3
     net = getattr(policy, "net", None)
     if net is not None and hasattr(policy, "network_input"):
         # Every image of a decision costs the same: count one, times the images (the spatial
-        # action map's whole stack; four for a mirror-averaged action field).
+        # action map's whole stack; four for a mirror-averaged action field, mirrored inside its graph).
         x = torch.as_tensor(np.ascontiguousarray(policy.network_input(frame.rgb)))
-        flops = network_flops(net, x[:1]) * len(x)
+        flops = network_flops(net, x[:1]) * getattr(policy, "views", len(x))
     return DecisionBench(name, statistics.median(times), float(np.percentile(times, 10)),
                          float(np.percentile(times, 90)), flops)
 

@@ -47,15 +47,19 @@ class ActionFieldPolicy:
         self.name = "action_field" if mirror_average else "action_field_single"
         if threads is not None:
             torch.set_num_threads(threads)
-        # torch, or OpenVINO (bf16 on AMX) converted from this folded copy (policies/inference.py).
-        self.runner = make_runner(self.net, backend, checkpoint, threads, precision)
+        # torch, or OpenVINO (bf16 on AMX) converted from this folded copy (policies/inference.py). The mirror
+        # average is part of the graph the runner runs: one image in, averaged maps out, the flips and the mean
+        # computed by the runtime rather than by numpy around it.
+        graph = MirrorAveraged(self.net) if mirror_average else self.net
+        self.runner = make_runner(graph, backend, checkpoint, threads, precision,
+                                  variant="mirror4" if mirror_average else "")
         self.backend = self.runner.backend
         if self.backend == "openvino":  # compile now, not in the first decision of a trial
-            self.runner(np.zeros((self.views, 3, self.spec.height, self.spec.width), np.uint8))
+            self.runner(np.zeros((1, 3, self.spec.height, self.spec.width), np.uint8))
 
     @property
     def views(self) -> int:
-        """Images per forward pass."""
+        """Images the network runs per decision (the mirrors are made inside the graph)."""
         return 4 if self.mirror_average else 1
 
     @classmethod
@@ -66,18 +70,12 @@ class ActionFieldPolicy:
         return cls(net, threads, mirror_average, backend, path, precision)
 
     def network_input(self, rgb: np.ndarray) -> np.ndarray:
-        """(views, 3, H, W) uint8: the image, and its mirrors when averaging."""
-        x = self.spec.resize_rgb(rgb).transpose(2, 0, 1)
-        if not self.mirror_average:
-            return np.ascontiguousarray(x[None])
-        return np.ascontiguousarray(np.stack([x, x[:, :, ::-1], x[:, ::-1, :], x[:, ::-1, ::-1]]))
+        """(1, 3, H, W) uint8: the image at the network's resolution."""
+        return np.ascontiguousarray(self.spec.resize_rgb(rgb).transpose(2, 0, 1)[None])
 
     def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The maps at the policy's resolution (mirror-averaged unless turned off)."""
-        out = self.runner(self.network_input(rgb))
-        if not self.mirror_average:
-            return {k: v[0] for k, v in out.items()}
-        return mirror_mean(out)
+        return {k: v[0] for k, v in self.runner(self.network_input(rgb)).items()}
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         t0 = time.perf_counter()
@@ -136,6 +134,26 @@ class FrameField(ActionField):
     @property
     def distance_px(self) -> np.ndarray:  # type: ignore[override]
         return self._upsampled()[2]
+
+
+class MirrorAveraged(torch.nn.Module):
+    """The network on (image, left-right, top-bottom, both mirrors) as one batch of four, each map mirrored
+    back and the four averaged, as one module: (1, 3, H, W) uint8 in, (1, H, W) maps out. The same sums as
+    ``mirror_mean``, in the graph a runtime compiles."""
+
+    def __init__(self, net: torch.nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb_uint8: torch.Tensor) -> dict[str, torch.Tensor]:
+        views = torch.cat([rgb_uint8, rgb_uint8.flip(-1), rgb_uint8.flip(-2), rgb_uint8.flip(-2, -1)])
+        out = {}
+        for key, m in self.net(views).items():
+            # A pull mirrored left-right has its cos negated, top-bottom its sin.
+            lr = -1.0 if key == "cos" else 1.0
+            tb = -1.0 if key == "sin" else 1.0
+            out[key] = ((m[0] + lr * m[1].flip(-1) + tb * m[2].flip(-2) + lr * tb * m[3].flip(-2, -1)) / 4.0)[None]
+        return out
 
 
 def mirror_mean(maps: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

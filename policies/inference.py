@@ -85,7 +85,8 @@ class OpenVINORunner:
     backend = "openvino"
 
     def __init__(self, net: torch.nn.Module, weights_id: str, cache_dir: Path, threads: int | None = None,
-                 precision: str = "auto", calibration: Callable[[], Sequence[np.ndarray]] | None = None) -> None:
+                 precision: str = "auto", calibration: Callable[[], Sequence[np.ndarray]] | None = None,
+                 variant: str = "") -> None:
         import openvino as ov
 
         if precision not in PRECISIONS:
@@ -96,6 +97,7 @@ class OpenVINORunner:
         self.precision = ("bf16" if cpu_has_bf16() else "f32") if precision == "auto" else precision
         self.threads = threads or torch.get_num_threads()
         self.calibration = calibration
+        self.variant = variant  # names graphs of one checkpoint that differ in more than the input (e.g. "mirror4")
         self._core = ov.Core()
         self._compiled: dict[tuple, object] = {}
         self._names: list[str] | None = None
@@ -103,7 +105,8 @@ class OpenVINORunner:
     def model_path(self, shape: tuple[int, ...], dtype: np.dtype) -> Path:
         quantised = "_int8" if self.precision == "int8" else ""
         shape_tag = "x".join(str(s) for s in shape)
-        return self.cache_dir / f"{self.weights_id}_{shape_tag}_{np.dtype(dtype).name}{quantised}.xml"
+        variant = f"_{self.variant}" if self.variant else ""
+        return self.cache_dir / f"{self.weights_id}{variant}_{shape_tag}_{np.dtype(dtype).name}{quantised}.xml"
 
     def _model(self, shape: tuple[int, ...], dtype: np.dtype):
         import openvino as ov
@@ -169,8 +172,10 @@ class OpenVINORunner:
 
 def make_runner(net: torch.nn.Module, backend: str = "auto", checkpoint: Path | None = None,
                 threads: int | None = None, precision: str = "auto",
-                calibration: Callable[[], Sequence[np.ndarray]] | None = None) -> TorchRunner | OpenVINORunner:
-    """The runner for ``net`` (loaded from ``checkpoint``, whose hash keys the OpenVINO cache)."""
+                calibration: Callable[[], Sequence[np.ndarray]] | None = None,
+                variant: str = "") -> TorchRunner | OpenVINORunner:
+    """The runner for ``net`` (loaded from ``checkpoint``, whose hash keys the OpenVINO cache; ``variant`` tells
+    apart graphs built around the same weights)."""
     backend = resolve_backend(backend)
     if backend == "torch":
         if precision not in ("auto", "f32"):
@@ -187,6 +192,6 @@ def make_runner(net: torch.nn.Module, backend: str = "auto", checkpoint: Path | 
         checkpoint = Path(checkpoint)
         weights_id, cache = file_digest(checkpoint), checkpoint.with_name(checkpoint.name + ".openvino")
     try:
-        return OpenVINORunner(net, weights_id, cache, threads, precision, calibration)
+        return OpenVINORunner(net, weights_id, cache, threads, precision, calibration, variant)
     except RuntimeError as exc:  # OpenVINO found no usable CPU plugin
         raise PolicyError(f"OpenVINO could not run here ({exc}); use --backend torch") from None

@@ -187,3 +187,19 @@ def test_the_mirror_averaged_policy_is_exactly_mirror_consistent():
     # The plain pass of an untrained network is not: that is what the average is for.
     plain = _mirrored(single.maps(rgb), True, False)
     assert not np.allclose(single.maps(np.ascontiguousarray(rgb[:, ::-1]))["cos"], plain["cos"], atol=1e-3)
+
+
+def test_the_in_graph_mirror_average_is_the_numpy_one():
+    import torch
+
+    from policies.action_field import MirrorAveraged, mirror_mean
+
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    x = np.random.default_rng(2).integers(0, 255, (48, 64, 3), dtype=np.uint8).transpose(2, 0, 1)
+    stack = np.ascontiguousarray(np.stack([x, x[:, :, ::-1], x[:, ::-1, :], x[:, ::-1, ::-1]]))
+    with torch.inference_mode():
+        expected = mirror_mean({k: v.numpy() for k, v in net(torch.from_numpy(stack)).items()})
+        got = MirrorAveraged(net)(torch.from_numpy(np.ascontiguousarray(x[None])))
+    for key, value in expected.items():
+        assert got[key].shape == (1, *value.shape)
+        assert np.allclose(got[key][0].numpy(), value, atol=1e-5), key
