@@ -29,13 +29,15 @@ from robot_app.oracle import OracleArm, PullTrier
 from robot_app.sim_setup import make_sim_cell
 
 
-def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float) -> PullAction:
-    return PullAction(action.x_px + rng.uniform(-pixel_px, pixel_px), action.y_px + rng.uniform(-pixel_px, pixel_px),
-                      action.theta_rad + np.radians(rng.uniform(-3.0, 3.0)),
-                      action.distance_px * rng.uniform(0.97, 1.03), action.score)
+def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float, scale: float = 1.0) -> PullAction:
+    """At most ``scale`` policy pixels of start, 3 x ``scale`` degrees and 3 x ``scale`` % of length away."""
+    step = scale * pixel_px
+    return PullAction(action.x_px + rng.uniform(-step, step), action.y_px + rng.uniform(-step, step),
+                      action.theta_rad + np.radians(rng.uniform(-3.0, 3.0) * scale),
+                      action.distance_px * (1.0 + rng.uniform(-0.03, 0.03) * scale), action.score)
 
 
-def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy
+def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy, scale: float = 1.0
                 ) -> list[list[float]] | None:
     """Per candidate pull: its gain as given, then its nudges' gains (None if the crumple diverged)."""
     try:
@@ -51,7 +53,7 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
         rng = np.random.default_rng([seed, 5])
         out = []
         for pull in pulls:
-            tries = [pull] + [nudged(pull, rng, pixel_px) for _ in range(nudges)]
+            tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
             outcomes = trier.try_all([(a, 0) for a in tries])
             if len(outcomes) == len(tries):
                 out.append([o.coverage_delta for o in outcomes])
@@ -67,12 +69,13 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=8)
     parser.add_argument("--first-seed", type=int, default=3_000_000)
     parser.add_argument("--nudges", type=int, default=4)
+    parser.add_argument("--scale", type=float, default=1.0, help="size of the nudges (1: 1 px, 3 deg, 3 %%)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     field, heuristic = ActionFieldPolicy.from_checkpoint(threads=1, backend="torch"), HeuristicPolicy()
     within, between, best_minus_mean, lines = [], [], [], []
     for seed in range(args.first_seed, args.first_seed + args.scenes):
-        gains = scene_gains(seed, args.nudges, field, heuristic)
+        gains = scene_gains(seed, args.nudges, field, heuristic, args.scale)
         if not gains or len(gains) < 2:
             lines.append(f"seed {seed}: skipped (diverged or refused)")
             continue
@@ -84,7 +87,8 @@ def main() -> None:
                      f"{np.round(g.std(axis=1, ddof=1), 3).tolist()}")
         print(lines[-1], flush=True)
     summary = [
-        f"{len(within)} hard long sleeves, {args.nudges} nudges per pull (start +-1 policy px, +-3 deg, +-3 %), "
+        f"{len(within)} hard long sleeves, {args.nudges} nudges per pull (start +-{args.scale:g} policy px, "
+        f"+-{3 * args.scale:g} deg, +-{3 * args.scale:g} %), "
         "6 pulls a state (action field top 4, heuristic top 2)",
         f"sd of a pull's gain over its nudges (noise no image can rank): {statistics.mean(within):.4f}",
         f"sd of the mean gain between a state's pulls (what ranking can win): {statistics.mean(between):.4f}",
@@ -94,7 +98,7 @@ def main() -> None:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(f"$ python bench/gain_noise.py --scenes {args.scenes} --first-seed {args.first_seed} "
-                            f"--nudges {args.nudges}\n" + "\n".join(lines + summary) + "\n")
+                            f"--nudges {args.nudges} --scale {args.scale:g}\n" + "\n".join(lines + summary) + "\n")
 
 
 if __name__ == "__main__":
