@@ -35,7 +35,8 @@ DEFAULT_CHECKPOINT = policy_kind("action_field").default_checkpoint
 
 class ActionFieldPolicy:
     def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True,
-                 backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto") -> None:
+                 backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto",
+                 length_scale: float = 1.0) -> None:
         # Its own copy with the batch norms folded into the convolutions (the
         # same maps to 1e-4, one pass over the data fewer a layer), laid out
         # channels-last, which runs the convolutions ~10 % faster on the CPU.
@@ -44,6 +45,8 @@ class ActionFieldPolicy:
         self.net = self.net.to(memory_format=torch.channels_last)
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
         self.mirror_average = mirror_average
+        # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
+        self.length_scale = check_length_scale(length_scale)
         self.name = "action_field" if mirror_average else "action_field_single"
         if threads is not None:
             torch.set_num_threads(threads)
@@ -65,9 +68,9 @@ class ActionFieldPolicy:
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,
                         mirror_average: bool = True, backend: str = "torch",
-                        precision: str = "auto") -> "ActionFieldPolicy":
+                        precision: str = "auto", length_scale: float = 1.0) -> "ActionFieldPolicy":
         net, _ = load_checkpoint(path, kind="action_field")
-        return cls(net, threads, mirror_average, backend, path, precision)
+        return cls(net, threads, mirror_average, backend, path, precision, length_scale)
 
     def network_input(self, rgb: np.ndarray) -> np.ndarray:
         """(1, 3, H, W) uint8: the image at the network's resolution."""
@@ -82,6 +85,9 @@ class ActionFieldPolicy:
         if not mask.any():
             raise PolicyError("the garment mask is empty: no garment in view, nothing to pull")
         maps = self.maps(frame.rgb)
+        if self.length_scale != 1.0:
+            lo, hi = self.spec.d_range_px
+            maps["distance_px"] = np.clip(maps["distance_px"] * self.length_scale, lo, hi)
         small_mask = self.spec.resize_mask(mask) & mask_inside(mask, self.spec)
         if not small_mask.any():
             small_mask = self.spec.resize_mask(mask)
@@ -99,6 +105,12 @@ class ActionFieldPolicy:
         ]
         fld = FrameField(maps["score"], theta.astype(np.float32), maps["distance_px"] * sx, (H, W))
         return PolicyDecision(candidates[0], candidates, fld, time.perf_counter() - t0)
+
+
+def check_length_scale(scale: float) -> float:
+    if not 0.25 <= scale <= 4.0:
+        raise PolicyError(f"pull length scale {scale} is outside 0.25-4: give a factor such as 1.4 (1: as the policy says)")
+    return float(scale)
 
 
 class FrameField(ActionField):

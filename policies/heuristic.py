@@ -28,7 +28,11 @@ class HeuristicPolicy:
 
     name = "heuristic"
 
-    def __init__(self, inset_px_per_100: float = 1.5, distance_fraction: float = 0.35, max_distance_px: float = 150.0) -> None:
+    def __init__(self, inset_px_per_100: float = 1.5, distance_fraction: float = 0.35, max_distance_px: float = 150.0,
+                 length_scale: float = 1.0) -> None:
+        from policies.action_field import check_length_scale
+
+        self.length_scale = check_length_scale(length_scale)
         self.inset_px_per_100 = inset_px_per_100
         self.distance_fraction = distance_fraction
         self.max_distance_px = max_distance_px
@@ -59,7 +63,8 @@ class HeuristicPolicy:
         # Most drawn in: this direction reaches much less far than the widest one.
         score = np.where(band, (reach - extent[sector]) / max(reach, 1.0), -1.0).astype(np.float32)
         equivalent_radius = np.sqrt(mask.sum() / np.pi)
-        distance = np.clip(self.distance_fraction * equivalent_radius + (reach - extent[sector]) * 0.5, 5.0, self.max_distance_px)
+        distance = np.clip((self.distance_fraction * equivalent_radius + (reach - extent[sector]) * 0.5) * self.length_scale,
+                           5.0, self.max_distance_px * self.length_scale)
         fld = ActionField(score, theta.astype(np.float32), distance.astype(np.float32))
         # Alternatives a few percent of the image apart, so that when the best
         # is refused (e.g. outside the arm's workspace) the next lies elsewhere.

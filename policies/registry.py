@@ -112,18 +112,23 @@ def for_alignment(policy):
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch",
-                task: str = "smooth"):
-    """A policy that needs nothing but its checkpoint (the oracle is composed with a simulated cell in robot_app/)."""
+                task: str = "smooth", length_scale: float = 1.0):
+    """A policy that needs nothing but its checkpoint (the oracle is composed with a simulated cell in robot_app/).
+
+    ``length_scale`` multiplies the pull lengths of the action field and the heuristic (smoothing)."""
     kind = policy_kind(name)
     if kind.simulated_only:
         raise ConfigError(f"{name} needs the simulated cell; build it with robot_app.trial_setup.make_policy")
+    if length_scale != 1.0 and (task == "align" or name not in ("action_field", "action_field_single", "heuristic")):
+        raise ConfigError(f"--pull-length-scale applies to the smoothing action field and heuristic, not to {name} "
+                          f"({task})")
     if check_task(task) == "align":
         return _alignment_policy(name, seed, checkpoint, backend)
     weights = Path(checkpoint) if checkpoint else kind.default_checkpoint
     if name == "heuristic":
         from policies.heuristic import HeuristicPolicy
 
-        return HeuristicPolicy()
+        return HeuristicPolicy(length_scale=length_scale)
     if name == "random":
         from policies.heuristic import RandomPolicy
 
@@ -131,7 +136,8 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
     if kind.network == "action_field":
         from policies.action_field import ActionFieldPolicy
 
-        return ActionFieldPolicy.from_checkpoint(weights, mirror_average=name == "action_field", backend=backend)
+        return ActionFieldPolicy.from_checkpoint(weights, mirror_average=name == "action_field", backend=backend,
+                                                 length_scale=length_scale)
     from policies.spatial_action_map import load_sam_checkpoint
 
     return load_sam_checkpoint(weights, backend)

@@ -36,6 +36,7 @@ def eval_cmd(
     replace: Annotated[bool, typer.Option(
         help="Results in OUT of a named policy made with other weights are moved to OUT/replaced/ and run again.")] = False,
     backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
+    pull_length_scale: Annotated[float, typer.Option(help="Smoothing: the action field's and the heuristic's pull lengths times this (0.25-4).", min=0.25, max=4.0)] = 1.0,
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
     from tqdm import tqdm
@@ -68,10 +69,13 @@ def eval_cmd(
         repeat_radius_px=repeat_radius_px,
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
-        backend=resolve_backend(backend),
+        backend=resolve_backend(backend), pull_length_scale=pull_length_scale,
     )
+    if pull_length_scale != 1.0 and align:
+        raise ConfigError("--pull-length-scale is for smoothing; alignment pulls are as long as the target asks")
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
-        make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task)
+        make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
+                    pull_length_scale if name in ("action_field", "action_field_single") else 1.0)
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:

@@ -49,6 +49,8 @@ class EvalConfig:
     backend: str = "torch"
     # "smooth" (coverage) or "align" (IoU with the paper's target pose; policies/targets.py).
     task: str = "smooth"
+    # Pull lengths of the action field and the heuristic times this (1: as they say).
+    pull_length_scale: float = 1.0
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
@@ -78,10 +80,10 @@ _POLICIES: dict[tuple[str, str], object] = {}
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version",
-                 "backend", "task")
+                 "backend", "task", "pull_length_scale")
 # What a folder written before a key existed was run with.
 _BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION, "backend": "torch",
-                   "task": "smooth"}
+                   "task": "smooth", "pull_length_scale": 1.0}
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
@@ -186,9 +188,10 @@ def _policy(name: str, seed: int, config: EvalConfig):
 
     if name == "random":
         return make_policy(name, seed, task=config.task)  # its own stream per scene, reproducible
-    key = (name, config.task)
+    key = (name, config.task, config.pull_length_scale)
     if key not in _POLICIES:
-        _POLICIES[key] = make_policy(name, seed, checkpoint_path(name, config), config.backend, config.task)
+        scale = config.pull_length_scale if name in ("action_field", "action_field_single", "heuristic") else 1.0
+        _POLICIES[key] = make_policy(name, seed, checkpoint_path(name, config), config.backend, config.task, scale)
     return _POLICIES[key]
 
 

@@ -47,6 +47,7 @@ def run_trial(
     backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
     inject: Annotated[Optional[list[str]], typer.Option(help="With --arm ur-sim: a fault during the N-th pull, NAME@N; NAME is protective-stop, force-spike, disconnect or interrupt. Repeatable.")] = None,
     reobserve_after_force_limit: Annotated[bool, typer.Option(help="After a force-limit abort, observe again and go on instead of ending the trial.")] = False,
+    pull_length_scale: Annotated[float, typer.Option(help="Smoothing with the action field or the heuristic: their pull lengths times this (0.25-4).", min=0.25, max=4.0)] = 1.0,
 ) -> None:
     """Run a smoothing (or alignment) trial: capture, segment, decide, pull, until plateau or max actions."""
     from robot_app.trial_safety import check_trial_folder, sigterm_raises
@@ -98,7 +99,7 @@ def run_trial(
     if own_target and policy in learned([policy]):
         raise ConfigError(f"the {policy} alignment model was trained for the paper's target pose only; "
                           "align to a pose of your own with --policy heuristic (or oracle on the simulated cell)")
-    chosen = make_policy(policy, seed, checkpoint, backend, task)
+    chosen = make_policy(policy, seed, checkpoint, backend, task, pull_length_scale)
     if real is None:
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
                               tuple(inject or ()), task, pose, target_mask)

@@ -18,13 +18,13 @@ POLICIES = policy_names()
 
 
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch",
-                task: str = "smooth") -> Policy:
+                task: str = "smooth", length_scale: float = 1.0) -> Policy:
     """A policy by name (policies/registry.py); the oracle waits for a simulated cell (runner_on_cell binds it)."""
     if policy_kind(name).simulated_only:
         from robot_app.oracle import OracleConfig, OracleRequest
 
         return OracleRequest(OracleConfig(seed=seed), str(checkpoint) if checkpoint else None)
-    return registry_make_policy(name, seed, checkpoint, backend, task)
+    return registry_make_policy(name, seed, checkpoint, backend, task, length_scale)
 
 
 @dataclass

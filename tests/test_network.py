@@ -203,3 +203,32 @@ def test_the_in_graph_mirror_average_is_the_numpy_one():
     for key, value in expected.items():
         assert got[key].shape == (1, *value.shape)
         assert np.allclose(got[key][0].numpy(), value, atol=1e-5), key
+
+
+def test_a_pull_length_scale_lengthens_every_pull_within_the_heads_range_and_is_checked():
+    from drivers import CameraIntrinsics
+    from policies.heuristic import HeuristicPolicy
+    from policies.registry import make_policy
+
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    mask = np.zeros((96, 128), bool)
+    mask[30:70, 40:90] = True
+    frame = Frame(rgb, np.ones((96, 128), np.float32), CameraIntrinsics(128, 96, 100, 100, 63.5, 47.5), 0.0)
+    plain = ActionFieldPolicy(net).act(frame, mask, k=5).candidates
+    longer = ActionFieldPolicy(net, length_scale=1.4).act(frame, mask, k=5).candidates
+    hi = ActionFieldPolicy(net).spec.d_range_px[1] * 2  # the frame is twice the network's width
+    for a, b in zip(plain, longer):
+        assert (a.x_px, a.y_px, a.theta_rad) == (b.x_px, b.y_px, b.theta_rad)  # the same pulls, only longer
+        assert b.distance_px == pytest.approx(min(a.distance_px * 1.4, hi), rel=1e-4)
+    h_plain = HeuristicPolicy().act(frame, mask, k=3).candidates
+    h_longer = HeuristicPolicy(length_scale=1.4).act(frame, mask, k=3).candidates
+    assert [b.distance_px for b in h_longer] == pytest.approx([1.4 * a.distance_px for a in h_plain])
+    with pytest.raises(PolicyError, match="outside 0.25-4"):
+        ActionFieldPolicy(net, length_scale=0.0)
+    from drivers.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="not to random"):
+        make_policy("random", length_scale=1.4)
+    with pytest.raises(ConfigError, match="align"):
+        make_policy("heuristic", length_scale=1.4, task="align")
