@@ -119,6 +119,17 @@ def main() -> None:
     mean = [np.mean([gain[rows[state[rows] == s]].mean() for s in np.unique(state[rows])]) for _, rows in sets]
     lines.append("| the state's best (an oracle) | " + " | ".join(f"100% / {b:+.4f}" for b in best) + " |")
     lines.append("| the state's mean | " + " | ".join(f"— / {m:+.4f}" for m in mean) + " |")
+    lines += ["", "Uniform pulls of all states (their length drawn at random) that point outward (outwardness > 0.9), "
+              "by length in garment radii:", "", "| length | pulls | mean gain ± s.e. |", "| --- | --- | --- |"]
+    length = X[:, FEATURES.index("length")]
+    outward = (samples["proposer"] == PROPOSERS.index("random")) & (X[:, FEATURES.index("outwardness")] > 0.9)
+    for lo, hi in ((0.0, 0.6), (0.6, 0.9), (0.9, 1.2), (1.2, 1.6), (1.6, 5.0)):
+        g = gain[outward & (length >= lo) & (length < hi)]
+        if len(g) > 1:
+            lines.append(f"| {lo:g}-{hi:g} | {len(g)} | {g.mean():+.4f} ± {g.std(ddof=1) / np.sqrt(len(g)):.4f} |")
+    medians = {name: np.median(length[samples["proposer"] == PROPOSERS.index(name)]) for name in ("action_field", "heuristic")}
+    lines.append("Median length of the action field's proposals {action_field:.2f}, of the heuristic's {heuristic:.2f} "
+                 "radii.".format(**medians))
     text = "\n".join(lines)
     print(text)
     if args.out:
