@@ -23,7 +23,7 @@ from drivers.errors import RobotAppError
 from drivers.types import PullCommand
 from drivers.ur_arm import URArm
 from mock_hardware.drivers import MockArm
-from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_config, standin_interfaces
+from mock_hardware.ur_standin import T_WORLD_BASE, SimRTDE, standin_clock, standin_config, standin_interfaces
 from robot_app.sim_setup import make_sim_cell
 
 
@@ -64,7 +64,9 @@ def main() -> None:
         start = cell.snapshot()
         initial = cell.coverage()
         mock = MockArm(cell)
-        ur = URArm(standin_config(press_force_n=args.press), standin_interfaces(SimRTDE(cell)), sleep=lambda s: None)
+        rtde = SimRTDE(cell)
+        ur = URArm(standin_config(press_force_n=args.press), standin_interfaces(rtde), sleep=lambda s: None,
+                   clock=standin_clock(rtde))
         ur.connect()
         for k, (xy, out) in enumerate(outward_pulls(cell, np.random.default_rng(seed), args.pulls, args.distance)):
             row = {"seed": seed, "pull": k, "initial": initial}

@@ -181,8 +181,8 @@ def test_ranking_term_is_small_when_the_better_pull_scores_higher_and_pushes_it_
     l_wrong = action_field_loss(wrong, garment, action, label, 10.0, w, group=group)["L_rank"]
     # Scores that equal the labels leave only the target's own entropy (ListNet's minimum).
     target = torch.softmax(label / 0.1, dim=0)
-    assert float(l_right) == pytest.approx(float(-(target * target.log()).sum()), rel=1e-4)
-    assert float(l_wrong) > 3.0
+    assert float(l_right.detach()) == pytest.approx(float(-(target * target.log()).sum()), rel=1e-4)
+    assert float(l_wrong.detach()) > 3.0
     l_wrong.backward()
     grad = wrong["score"].grad  # row i: the maps gathered for pull i (grouped training gathers one image's maps per pull)
     assert float(grad[0, 4, 2]) < 0 < float(grad[1, 4, 6])  # descent raises the better pull's disk, lowers the other

@@ -4,7 +4,7 @@ import pytest
 from drivers.errors import ArmError, SafetyError
 from drivers.types import PullCommand
 from drivers.ur_arm import URArm
-from mock_hardware.ur_standin import T_WORLD_BASE, FaultPlan, SimRTDE, standin_config, standin_interfaces
+from mock_hardware.ur_standin import T_WORLD_BASE, FaultPlan, SimRTDE, standin_clock, standin_config, standin_interfaces
 
 
 def _edge_command(cell, press=3.0, distance=0.12, k=3):
@@ -20,7 +20,8 @@ def _edge_command(cell, press=3.0, distance=0.12, k=3):
 
 def _arm(cell, faults=None, **config):
     standin = SimRTDE(cell, faults)
-    arm = URArm(standin_config(**config), standin_interfaces(standin), sleep=lambda s: None)
+    # The robot's clock is the stand-in's simulation time: a busy computer slows the physics, not the robot.
+    arm = URArm(standin_config(**config), standin_interfaces(standin), sleep=lambda s: None, clock=standin_clock(standin))
     arm.connect()
     return arm, standin
 
