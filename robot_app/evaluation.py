@@ -384,7 +384,7 @@ def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
     initial = ", ".join(f"{c} {d} {np.mean([s.initial for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"
                         for c, d in tasks)
     lines.append("")
-    lines.append(f"Scenes per cell: {', '.join(map(str, sorted(n)))}; mean initial coverage: {initial}. "
+    lines.append(f"Scenes per garment and difficulty: {', '.join(map(str, sorted(n)))}; mean initial coverage: {initial}. "
                  f"Coverage from the runner's segmented image; ± is the standard error.")
     return "\n".join(lines)
 
@@ -436,7 +436,7 @@ def paper_tables(summaries: list[CellSummary], config: EvalConfig) -> str:
     for name, figures in PAPER_TABLE_II.items():
         lines.append(f"| {name} | " + " | ".join(f"{figures[c]:.3f}" if c in figures else "—" for c, _ in t2) + " | — |")
     lines += ["", "The paper's rows come from its own simulator and an A6000 GPU (SPEC section 5); "
-              "this machine's rows from this cell, seeds of the evaluation split, coverage from the segmented image."]
+              "this machine's rows from the simulated cell, seeds of the evaluation split, coverage from the segmented image."]
     return "\n".join(lines)
 
 
