@@ -23,7 +23,7 @@ import torch
 
 from drivers.errors import PolicyError
 from drivers.types import Frame, PullAction
-from policies.base import ActionField, PolicyDecision, top_k_in_mask
+from policies.base import ActionField, PolicyDecision, check_length_scale, top_k_in_mask
 from policies.checkpoint import load_checkpoint
 from policies.geometry import PolicyImageSpec
 from policies.inference import make_runner
@@ -105,12 +105,6 @@ class ActionFieldPolicy:
         ]
         fld = FrameField(maps["score"], theta.astype(np.float32), maps["distance_px"] * sx, (H, W))
         return PolicyDecision(candidates[0], candidates, fld, time.perf_counter() - t0)
-
-
-def check_length_scale(scale: float) -> float:
-    if not 0.25 <= scale <= 4.0:
-        raise PolicyError(f"pull length scale {scale} is outside 0.25-4: give a factor such as 1.4 (1: as the policy says)")
-    return float(scale)
 
 
 class FrameField(ActionField):

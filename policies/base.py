@@ -7,6 +7,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.errors import PolicyError
 from drivers.types import Frame, PullAction
 
 
@@ -40,6 +41,13 @@ class Policy(Protocol):
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         """Rank pulls on the garment (``mask`` True) and choose the best."""
         ...
+
+
+def check_length_scale(scale: float) -> float:
+    """A pull-length factor of a policy, checked."""
+    if not 0.25 <= scale <= 4.0:
+        raise PolicyError(f"pull length scale {scale} is outside 0.25-4: give a factor such as 1.4 (1: as the policy says)")
+    return float(scale)
 
 
 def top_k_in_mask(score: np.ndarray, mask: np.ndarray, k: int, min_separation_px: float = 3.0) -> list[tuple[int, int]]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from drivers.errors import PolicyError
 from drivers.types import Frame, PullAction
-from policies.base import ActionField, PolicyDecision, actions_from_field
+from policies.base import ActionField, PolicyDecision, actions_from_field, check_length_scale
 
 
 def _require_garment(mask: np.ndarray) -> None:
@@ -30,8 +30,6 @@ class HeuristicPolicy:
 
     def __init__(self, inset_px_per_100: float = 1.5, distance_fraction: float = 0.35, max_distance_px: float = 150.0,
                  length_scale: float = 1.0) -> None:
-        from policies.action_field import check_length_scale
-
         self.length_scale = check_length_scale(length_scale)
         self.inset_px_per_100 = inset_px_per_100
         self.distance_fraction = distance_fraction

@@ -111,6 +111,15 @@ def for_alignment(policy):
     return policy if hasattr(policy, "set_target") else FixedTargetPolicy(policy)
 
 
+# The policies whose pull lengths --pull-length-scale multiplies (smoothing only).
+LENGTH_SCALED = ("action_field", "action_field_single", "heuristic")
+
+
+def length_scale_for(name: str, scale: float) -> float:
+    """``scale`` for a policy it applies to, 1 for the others (an evaluation runs several)."""
+    return scale if name in LENGTH_SCALED else 1.0
+
+
 def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backend: str = "torch",
                 task: str = "smooth", length_scale: float = 1.0):
     """A policy that needs nothing but its checkpoint (the oracle is composed with a simulated cell in robot_app/).
@@ -119,7 +128,7 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
     kind = policy_kind(name)
     if kind.simulated_only:
         raise ConfigError(f"{name} needs the simulated cell; build it with robot_app.trial_setup.make_policy")
-    if length_scale != 1.0 and (task == "align" or name not in ("action_field", "action_field_single", "heuristic")):
+    if length_scale != 1.0 and (task == "align" or name not in LENGTH_SCALED):
         raise ConfigError(f"--pull-length-scale applies to the smoothing action field and heuristic, not to {name} "
                           f"({task})")
     if check_task(task) == "align":

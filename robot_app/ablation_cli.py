@@ -94,14 +94,13 @@ def finished_rows(folder: Path, config) -> list[dict] | None:
     outcome settings (scenes, actions, physics), or None when any is missing or differs."""
     import json
 
-    from robot_app.evaluation import read_results
+    from robot_app.evaluation import read_results, same_outcome_settings
 
     path = folder / "config.json"
     if not path.exists():
         return None
     before = json.loads(path.read_text())
-    same = all(before.get(key) == getattr(config, key)
-               for key in ("task", "max_actions", "plateau_actions", "first_seed", "cell_version", "backend"))
+    same = same_outcome_settings(before, config) and before.get("first_seed") == config.first_seed
     rows = [r for r in read_results(folder) if r.get("policy") == "action_field" and r.get("difficulty") == "hard"
             and r.get("category") == "long_sleeve" and r.get("seed", -1) - config.first_seed in range(config.scenes)]
     return rows if same and len(rows) == config.scenes else None

@@ -43,7 +43,7 @@ def eval_cmd(
 
     from mock_hardware.garments import CATEGORIES
     from policies.inference import resolve_backend
-    from policies.registry import check_task, learned
+    from policies.registry import check_task, learned, length_scale_for
     from robot_app.evaluation import (
         EvalConfig,
         checkpoint_path,
@@ -75,7 +75,7 @@ def eval_cmd(
         raise ConfigError("--pull-length-scale is for smoothing; alignment pulls are as long as the target asks")
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
-                    pull_length_scale if name in ("action_field", "action_field_single") else 1.0)
+                    length_scale_for(name, pull_length_scale))
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
 
     def progress(done: int, total: int) -> None:

@@ -86,6 +86,12 @@ _BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERS
                    "task": "smooth", "pull_length_scale": 1.0}
 
 
+def same_outcome_settings(before: dict, config: EvalConfig) -> bool:
+    """Whether a folder's ``config.json`` (``before``) was run with ``config``'s outcome settings."""
+    return all(before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key))) == getattr(config, key)
+               for key in _OUTCOME_KEYS)
+
+
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
     """The weights file a learned policy of ``config`` uses (None for the baselines without one)."""
     from policies.registry import policy_kind, task_checkpoint
@@ -188,9 +194,11 @@ def _policy(name: str, seed: int, config: EvalConfig):
 
     if name == "random":
         return make_policy(name, seed, task=config.task)  # its own stream per scene, reproducible
-    key = (name, config.task, config.pull_length_scale)
+    from policies.registry import length_scale_for
+
+    scale = length_scale_for(name, config.pull_length_scale)
+    key = (name, config.task, scale)
     if key not in _POLICIES:
-        scale = config.pull_length_scale if name in ("action_field", "action_field_single", "heuristic") else 1.0
         _POLICIES[key] = make_policy(name, seed, checkpoint_path(name, config), config.backend, config.task, scale)
     return _POLICIES[key]
 

@@ -290,6 +290,8 @@ def test_learned_alignment_policies_take_the_one_image_pass():
 def test_the_ablation_reuses_a_whole_evaluation_whose_model_is_gone_and_only_that(tmp_path):
     import json
 
+    from dataclasses import asdict
+
     from robot_app.ablation_cli import finished_rows
     from robot_app.evaluation import EvalConfig
 
@@ -297,8 +299,7 @@ def test_the_ablation_reuses_a_whole_evaluation_whose_model_is_gone_and_only_tha
                         plateau_actions=10, task="align")
     folder = tmp_path / "ls0"
     folder.mkdir()
-    settings = {k: getattr(config, k) for k in ("task", "max_actions", "plateau_actions", "first_seed", "cell_version",
-                                                 "backend")}
+    settings = asdict(config)  # what an evaluation writes to its folder's config.json
     (folder / "config.json").write_text(json.dumps(settings))
     row = {"policy": "action_field", "category": "long_sleeve", "difficulty": "hard", "ious": [0.1, 0.2]}
     (folder / "results.jsonl").write_text(json.dumps({**row, "seed": config.first_seed}) + "\n")
