@@ -17,6 +17,7 @@ from pathlib import Path
 
 
 from robot_app.alignment_report import alignment_table, write_alignment_reports
+from policies.store import recorded_physics_version
 from robot_app.evaluation import EvalConfig, read_results
 
 
@@ -25,17 +26,18 @@ def main() -> None:
     parser.add_argument("sources", nargs="+", help="FOLDER:POLICY[=LABEL]")
     parser.add_argument("--out", type=Path, required=True, help="results/tables/alignment (writes .md and _iou_vs_step.png)")
     args = parser.parse_args()
-    rows, cells, tasks, max_actions = [], set(), set(), set()
+    rows, versions, tasks, max_actions = [], set(), set(), set()
     for source in args.sources:
         spec, _, label = source.partition("=")
         folder, _, policy = spec.rpartition(":")
         settings = json.loads((Path(folder) / "config.json").read_text())
-        cells.add(settings.get("cell_version"))
+        versions.add(recorded_physics_version(settings))
         tasks.add(settings.get("task", "smooth"))
         max_actions.add(settings["max_actions"])
         rows += [{**r, "policy": label or policy} for r in read_results(Path(folder)) if r["policy"] == policy]
-    if len(cells) > 1 or tasks != {"align"} or len(max_actions) > 1:
-        sys.exit(f"the folders must be alignment evaluations of one cell and one action budget: {cells} {tasks} {max_actions}")
+    if len(versions) > 1 or tasks != {"align"} or len(max_actions) > 1:
+        sys.exit("the folders must be alignment evaluations of one physics version and one action budget: "
+                 f"{versions} {tasks} {max_actions}")
     config = EvalConfig(policies=(), categories=("long_sleeve",), task="align", max_actions=max_actions.pop())
     tmp = args.out.parent / (args.out.name + "_tmp")
     tmp.mkdir(parents=True, exist_ok=True)

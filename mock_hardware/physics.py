@@ -119,9 +119,9 @@ class CellPhysics:
 # The version of the simulated cell's physics and meshes that made a result:
 # 1 (Triangle's quality meshes, no air drag, pointed crotches), 2 (even
 # meshes, air drag, a crotch gap in trousers), 3 (pulls and crumples that end
-# unphysically run again at finer steps, refine.py). Stores and evaluation
-# folders record it, and refuse to mix versions.
-CELL_VERSION = 3
+# unphysically run again at finer steps, refine.py). Stores, checkpoints and
+# evaluation folders record it as `physics_version`, and refuse to mix versions.
+PHYSICS_VERSION = 3
 
 # Flat, non-adjacent elements must lie this many collision thicknesses apart.
 FLAT_CONTACT_SPARE = 1.2

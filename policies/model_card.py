@@ -11,7 +11,7 @@ import json
 import shutil
 from pathlib import Path
 
-from policies.store import UNRECORDED_CELL_VERSION
+from policies.store import recorded_physics_version
 
 # What `robot-app train` leaves beside its checkpoint that a reader of the card wants to see.
 TRAINING_FIGURES = ("labels.png", "loss_curves.png", "loss_curves.csv", "val_maps.png")
@@ -46,8 +46,8 @@ def _training_section(extra: dict, network: dict) -> list[str]:
         "## Training",
         "",
         f"- data: `{data.get('store', '?')}`: {data.get('scenes', '?')} scenes, {data.get('samples', '?')} labelled pulls, "
-        f"{data.get('kept', '?')} after pruning ({_pruning_words(cfg.get('prune', {}))}), made on simulated cell "
-        f"{data.get('cell_version', UNRECORDED_CELL_VERSION)}",
+        f"{data.get('kept', '?')} after pruning ({_pruning_words(cfg.get('prune', {}))}), made with physics "
+        f"version {recorded_physics_version(data)}",
         f"- epochs: {extra.get('epoch', len(history))}; epoch wall time {seconds:.0f} s ({seconds / 60:.1f} min) in all; "
         f"{cfg.get('threads', '?')} CPU threads in the last session of the run",
         f"- last epoch: train loss {last.get('train_total', float('nan')):.4f}, "

@@ -39,8 +39,21 @@ import zarr
 
 from drivers.errors import ConfigError
 
-# The simulated cell that made data written before files recorded it (mock_hardware/physics.py CELL_VERSION).
-UNRECORDED_CELL_VERSION = 1
+# The physics that made data written before files recorded it (mock_hardware/physics.py PHYSICS_VERSION).
+UNRECORDED_PHYSICS_VERSION = 1
+
+
+def recorded_physics_version(record: dict) -> int:
+    """The physics version a store's attributes, a checkpoint's data section or an evaluation's
+    ``config.json`` records as ``physics_version``.
+
+    Files written before that name keep it as ``cell_version`` (evaluations, checkpoints) or
+    ``cell.version`` (stores), and files older still have none: version 1.
+    """
+    for value in (record.get("physics_version"), record.get("cell_version"), (record.get("cell") or {}).get("version")):
+        if value is not None:
+            return int(value)
+    return UNRECORDED_PHYSICS_VERSION
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 DIFFICULTY_CODES = ("hard", "easy", "flat")
@@ -165,9 +178,9 @@ class DataStore:
         return dict(self.group.attrs)
 
     @property
-    def cell_version(self) -> int:
-        """Which simulated cell made the samples (mock_hardware.physics.CELL_VERSION)."""
-        return int(self.attrs.get("cell", {}).get("version", UNRECORDED_CELL_VERSION))
+    def physics_version(self) -> int:
+        """Which physics made the samples (mock_hardware.physics.PHYSICS_VERSION)."""
+        return recorded_physics_version(self.attrs)
 
     @property
     def committed(self) -> dict[str, int]:

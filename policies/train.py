@@ -142,10 +142,11 @@ def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | N
     shapes = {store.image_shape for store in stores}
     if len(shapes) > 1:
         raise ConfigError(f"the stores hold images of different sizes {sorted(shapes)}; train on stores of one resolution")
-    cells = sorted({store.cell_version for store in stores})
-    if len(cells) > 1:
-        raise ConfigError(f"the stores were made on different simulated cells (versions {cells}): their scenes do not "
-                          "share one physics; train on stores of one cell (`cell.version` in each store's zarr.json)")
+    versions = sorted({store.physics_version for store in stores})
+    if len(versions) > 1:
+        raise ConfigError(f"the stores were made with different physics (versions {versions}): their scenes do not "
+                          "share one physics; train on stores of one version (`physics_version` in each store's "
+                          "zarr.json, `cell.version` in older stores)")
     parts = [(store.read_scenes(), store.read_samples()) for store in stores]
     for store, (scenes, _) in zip(stores, parts):
         if "target" not in scenes and target_provider is not None:
@@ -438,7 +439,7 @@ def train(
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
                           "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
-                          "cell_version": stores[0].cell_version,
+                          "physics_version": stores[0].physics_version,
                           "validation_seeds": data.val_seeds}}
         if started_from is not None:
             extra["init_from"] = started_from

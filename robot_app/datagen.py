@@ -24,7 +24,7 @@ from drivers.errors import ConfigError
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import CATEGORIES, catalogue_outline
-from policies.store import UNRECORDED_CELL_VERSION
+from policies.store import recorded_physics_version
 from mock_hardware.pull import sim_pull
 from mock_hardware.render import CellRenderer
 from mock_hardware.scene import Appearance, SimCameraConfig
@@ -194,14 +194,14 @@ def store_attrs(config: GenerationConfig) -> dict:
 
 
 def cell_store_attrs(generation: dict) -> dict:
-    """A store's attributes: how its samples were generated, and the cell, physics and camera that made them."""
+    """A store's attributes: how its samples were generated, and the physics and camera that made them."""
     import mujoco
 
-    from mock_hardware.physics import CELL_VERSION, DEFAULT_PHYSICS
+    from mock_hardware.physics import DEFAULT_PHYSICS, PHYSICS_VERSION
 
     return {
         "generation": generation,
-        "cell": {"version": CELL_VERSION},
+        "physics_version": PHYSICS_VERSION,
         "physics": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PHYSICS).items()},
         "camera": asdict(SimCameraConfig()),
         "versions": {"mujoco": mujoco.__version__, "robot_app": "0.1.0"},
@@ -211,11 +211,10 @@ def cell_store_attrs(generation: dict) -> dict:
 
 
 # What a store's samples depend on; one store holds samples of one of each.
-_GENERATION_SECTIONS = ("generation", "cell", "physics", "camera")
+_GENERATION_SECTIONS = ("generation", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
 _BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0, "flat_fraction": 0.0,
-                                  "target_fraction": 0.0, "after_masks": False},
-                   "cell": {"version": UNRECORDED_CELL_VERSION}}
+                                  "target_fraction": 0.0, "after_masks": False}}
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
@@ -223,6 +222,12 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
 
     Its attributes describe every sample in it; mixed samples would make them untrue.
     """
+    old_physics, physics = recorded_physics_version(stored), attrs["physics_version"]
+    if old_physics != physics:
+        # Physics or meshes changed with the code: no option brings the old physics back.
+        raise ConfigError(f"{out} was generated with another physics (physics_version={old_physics}, not "
+                          f"{physics}); this code cannot add samples like its own: choose another --out "
+                          "(or run the commit that made it)")
     changed = []
     for section in _GENERATION_SECTIONS:
         if section not in stored and section not in _BEFORE_THE_KEY:
@@ -233,11 +238,6 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
                 changed.append(f"{section}.{key}={before!r}, not {value!r}")
     if not changed:
         return
-    cell = [c for c in changed if c.startswith("cell.version=")]
-    if cell:
-        # Physics or meshes changed with the code: no option brings the old cell back.
-        raise ConfigError(f"{out} was generated on another simulated cell ({cell[0]}); this code cannot add "
-                          "samples like its own: choose another --out (or run the commit that made it)")
     raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "
                       "(they are in its zarr.json) or choose another --out")
 

@@ -102,6 +102,7 @@ def compare_cmd(
     """Paired final coverage (final IoU for alignment folders) of two policies over the scenes both ran."""
     import json
 
+    from policies.store import recorded_physics_version
     from robot_app.evaluation import paired_final_coverage, read_results
 
     sides = []
@@ -111,10 +112,11 @@ def compare_cmd(
             raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
         config = Path(folder) / "config.json"
         settings = json.loads(config.read_text()) if config.exists() else {}
-        sides.append((read_results(Path(folder)), policy, settings.get("cell_version"), settings.get("task", "smooth")))
+        sides.append((read_results(Path(folder)), policy, recorded_physics_version(settings),
+                      settings.get("task", "smooth")))
     if sides[0][2] != sides[1][2]:
-        raise ConfigError(f"{a} and {b} ran on different simulated cells ({sides[0][2]} and {sides[1][2]}): "
-                          "their scenes differ")
+        raise ConfigError(f"{a} and {b} ran on different physics (physics_version {sides[0][2]} and "
+                          f"{sides[1][2]}): their scenes differ")
     if sides[0][3] != sides[1][3]:
         raise ConfigError(f"{a} is a {sides[0][3]} folder and {b} a {sides[1][3]} one: compare folders of one task")
     metric = "ious" if sides[0][3] == "align" else "coverages"

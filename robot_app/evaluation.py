@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mock_hardware.physics import CELL_VERSION
-from policies.store import UNRECORDED_CELL_VERSION
+from mock_hardware.physics import PHYSICS_VERSION
+from policies.store import recorded_physics_version
 from policies.splits import EVAL_SEED_START, check_split
 
 RESULTS_NAME = "results.jsonl"
@@ -41,7 +41,7 @@ class EvalConfig:
     plateau_epsilon: float = 0.01
     repeat_radius_px: float = 32.0  # trials.runner.TrialConfig
     vertices: int = 400
-    cell_version: int = CELL_VERSION  # the simulated cell's physics and meshes
+    physics_version: int = PHYSICS_VERSION  # the simulated cell's physics and meshes
     checkpoint: str | None = None  # action field; None: the shipped one
     sam_checkpoint: str | None = None  # spatial-action-map baseline; None: its default path
     workers: int = 2
@@ -79,17 +79,22 @@ _POLICIES: dict[tuple[str, str], object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
-_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices", "cell_version",
-                 "backend", "task", "pull_length_scale")
+_OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices",
+                 "physics_version", "backend", "task", "pull_length_scale")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "cell_version": UNRECORDED_CELL_VERSION, "backend": "torch",
-                   "task": "smooth", "pull_length_scale": 1.0}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "backend": "torch", "task": "smooth", "pull_length_scale": 1.0}
+
+
+def recorded_setting(before: dict, key: str, config: EvalConfig):
+    """The value of outcome setting ``key`` a folder's ``config.json`` (``before``) was run with."""
+    if key == "physics_version":
+        return recorded_physics_version(before)  # also under its older name, cell_version
+    return before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key)))
 
 
 def same_outcome_settings(before: dict, config: EvalConfig) -> bool:
     """Whether a folder's ``config.json`` (``before``) was run with ``config``'s outcome settings."""
-    return all(before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key))) == getattr(config, key)
-               for key in _OUTCOME_KEYS)
+    return all(recorded_setting(before, key, config) == getattr(config, key) for key in _OUTCOME_KEYS)
 
 
 def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
@@ -131,10 +136,10 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
     if not rows:
         return before
     for key in _OUTCOME_KEYS:
-        previous = before.get(key, _BEFORE_THE_KEY.get(key, getattr(config, key)))
+        previous = recorded_setting(before, key, config)
         if previous != getattr(config, key):
-            # No setting brings an old simulated cell back: only another folder helps.
-            advice = "choose another --out" if key == "cell_version" else "rerun with those settings or choose another --out"
+            # No setting brings old physics back: only another folder helps.
+            advice = "choose another --out" if key == "physics_version" else "rerun with those settings or choose another --out"
             raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; {advice}")
     stale = _stale(before.get("weights", {}), rows, weights)
     if stale:

@@ -225,7 +225,7 @@ def _tiny_alignment_store(path, with_targets=True):
     from policies.store import DataStore, SceneRecord
 
     rng = np.random.default_rng(0)
-    s = DataStore.create_or_open(path, 96, 128, {"generation": {}, "cell": {"version": 9}})
+    s = DataStore.create_or_open(path, 96, 128, {"generation": {}, "physics_version": 9})
     if not with_targets:
         del s.group["scenes/target"]
     for seed in range(6):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from drivers.errors import ConfigError
-from mock_hardware.physics import CELL_VERSION
+from mock_hardware.physics import PHYSICS_VERSION
 from robot_app.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, read_results, summarize, write_reports
 
 
@@ -65,7 +65,7 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
     config = EvalConfig(policies=("action_field", "heuristic"), max_actions=10)
     (tmp_path / RESULTS_NAME).write_text(json.dumps(
         {"policy": "action_field", "category": "tshirt", "difficulty": "hard", "seed": 1, "coverages": [0.4, 0.5]}) + "\n")
-    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0, "cell_version": CELL_VERSION,
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0, "physics_version": PHYSICS_VERSION,
                                                       "weights": {"action_field": "aaaa"}}))
     check_resumable(tmp_path, config, {"action_field": "aaaa"})  # the same weights: fine
     with pytest.raises(ConfigError, match="other weights"):
@@ -75,14 +75,20 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
     # New weights for a policy with no results yet are fine.
     check_resumable(tmp_path, config, {"spatial_action_map": "cccc"})
     # A folder from before the repeat rule ran without it: resuming it with the rule on is refused.
-    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "cell_version": CELL_VERSION, "weights": {"action_field": "aaaa"}}))
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "physics_version": PHYSICS_VERSION, "weights": {"action_field": "aaaa"}}))
     with pytest.raises(ConfigError, match="repeat_radius_px=0.0, not 32.0"):
         check_resumable(tmp_path, config, {"action_field": "aaaa"})
     check_resumable(tmp_path, replace(config, repeat_radius_px=0.0), {"action_field": "aaaa"})
-    # A folder made on the first cell (before Dec 15) is not topped up with trials on this one.
-    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0,
-                                                      "weights": {"action_field": "aaaa"}}))
-    with pytest.raises(ConfigError, match=f"cell_version=1, not {CELL_VERSION}"):
+    # A folder that names its physics by the older key resumes; one of other physics does not.
+    legacy = {"max_actions": 10, "repeat_radius_px": 32.0, "weights": {"action_field": "aaaa"}}
+    (tmp_path / "config.json").write_text(json.dumps({**legacy, "cell_version": PHYSICS_VERSION}))
+    check_resumable(tmp_path, config, {"action_field": "aaaa"})
+    (tmp_path / "config.json").write_text(json.dumps({**legacy, "cell_version": PHYSICS_VERSION - 1}))
+    with pytest.raises(ConfigError, match=f"physics_version={PHYSICS_VERSION - 1}, not {PHYSICS_VERSION}"):
+        check_resumable(tmp_path, config, {"action_field": "aaaa"})
+    # A folder made with the first physics, which recorded no version, is not topped up with trials of this one.
+    (tmp_path / "config.json").write_text(json.dumps(legacy))
+    with pytest.raises(ConfigError, match=f"physics_version=1, not {PHYSICS_VERSION}"):
         check_resumable(tmp_path, config, {"action_field": "aaaa"})
 
 
@@ -95,7 +101,7 @@ def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_
     for r in rows:
         trial_folder(tmp_path, r).mkdir(parents=True)
         (trial_folder(tmp_path, r) / "trial.jsonl").write_text("{}\n")
-    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0, "cell_version": CELL_VERSION,
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0, "physics_version": PHYSICS_VERSION,
                                                       "weights": {"action_field": "aaaa"}}))
     assert stale_policies(tmp_path, {"action_field": "aaaa"}) == {}
     assert stale_policies(tmp_path, {"action_field": "bbbb", "spatial_action_map": "cccc"}) == {"action_field": "aaaa"}

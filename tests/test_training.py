@@ -10,7 +10,7 @@ import torch
 import typer
 
 from drivers.errors import ConfigError, PolicyError
-from mock_hardware.physics import CELL_VERSION
+from mock_hardware.physics import PHYSICS_VERSION
 from policies.action_field import ActionFieldPolicy
 from policies.augment import rotate
 from policies.checkpoint import load_checkpoint
@@ -105,13 +105,24 @@ def test_a_store_from_before_the_outward_option_resumes_as_uniform():
         check_same_generation(Path("old"), old, store_attrs(GenerationConfig(outward_fraction=0.7)))
 
 
-def test_a_store_made_on_the_first_cell_is_not_resumed_on_this_one():
+def test_a_store_made_with_the_first_physics_is_not_resumed_with_this_one():
     from robot_app.datagen import check_same_generation, store_attrs
 
     old = store_attrs(GenerationConfig())
-    del old["cell"]  # stores from before Dec 15 have no cell section: cell version 1
+    del old["physics_version"]  # the first stores recorded no version: physics version 1
     old["physics"] = {k: v for k, v in old["physics"].items() if k != "air_drag_kg_s_m2"}
-    with pytest.raises(ConfigError, match=rf"another simulated cell \(cell.version=1, not {CELL_VERSION}\).*choose another --out"):
+    with pytest.raises(ConfigError, match=rf"another physics \(physics_version=1, not {PHYSICS_VERSION}\).*choose another --out"):
+        check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
+
+
+def test_a_store_that_records_its_physics_under_the_older_name_resumes():
+    from robot_app.datagen import check_same_generation, store_attrs
+
+    old = store_attrs(GenerationConfig())
+    old["cell"] = {"version": old.pop("physics_version")}  # how stores recorded it before the rename
+    check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
+    old["cell"]["version"] = PHYSICS_VERSION - 1
+    with pytest.raises(ConfigError, match="another physics"):
         check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
 
 
@@ -134,11 +145,12 @@ def test_training_data_joins_several_stores(tmp_path):
     store.append_scene(_scene(2, 5, rng))  # seed 2 is in store a too
     with pytest.raises(ConfigError, match="share scene seeds"):
         TrainingData([stores[0], DataStore.open(tmp_path / "c")], TrainConfig())
-    # Stores of two simulated cells: a store without a cell section is cell 1's.
-    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {"cell": {"version": 2}})
+    # Stores of two physics versions: a store that records none is version 1's.
+    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {"physics_version": 2})
     store.append_scene(_scene(20, 5, rng))
-    assert stores[0].cell_version == 1 and DataStore.open(tmp_path / "d").cell_version == 2
-    with pytest.raises(ConfigError, match=r"different simulated cells \(versions \[1, 2\]\)"):
+    assert stores[0].physics_version == 1 and DataStore.open(tmp_path / "d").physics_version == 2
+    assert DataStore.create_or_open(tmp_path / "e", 96, 128, {"cell": {"version": 3}}).physics_version == 3
+    with pytest.raises(ConfigError, match=r"different physics \(versions \[1, 2\]\)"):
         TrainingData([stores[0], DataStore.open(tmp_path / "d")], TrainConfig())
 
 
@@ -280,7 +292,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         export_checkpoint(source=last, dest=shipped, eval_dir=None)
         card = (tmp_path / "ship" / "action_field.md").read_text()
         assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
-        assert "made on simulated cell 1" in card  # the synthetic store records no cell: the first one
+        assert "made with physics version 1" in card  # the synthetic store records none: the first one
         assert "`action_field_training/labels.png`" in card
         assert "mirror images" in card and "`action_field_single`" in card  # how it is run
         assert (tmp_path / "ship" / "action_field_training" / "val_maps.png").exists()
