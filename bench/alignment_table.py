@@ -1,8 +1,8 @@
 """One alignment table from several evaluation folders: the baselines' and each λs model's (same scenes).
 
     python bench/alignment_table.py --out results/tables/alignment \
-        eval/align:heuristic eval/align:random "eval/align_ablation/ls0:action_field=action field, λs = 0 (shipped)" \
-        "eval/align_ablation/ls25:action_field=action field, λs = 25"
+        results/evaluations/align:heuristic results/evaluations/align:random "results/evaluations/align_ablation/ls0:action_field=action field, λs = 0 (shipped)" \
+        "results/evaluations/align_ablation/ls25:action_field=action field, λs = 25"
 
 Each argument is FOLDER:POLICY[=LABEL]; the folders must be alignment evaluations of one simulated cell.
 """

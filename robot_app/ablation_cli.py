@@ -1,7 +1,7 @@
 """``robot-app ablation shape-loss``: the paper's λs ablation for alignment, trained and evaluated in one command.
 
 Each λs trains from the same start on the same stores (``runs/<prefix><λs>``, resumed when already there) and is
-evaluated on the same scenes (``eval/<prefix><λs>``, resumed); the table pairs every λs with λs = 0.
+evaluated on the same scenes (``results/evaluations/<prefix><λs>``, resumed); the table pairs every λs with λs = 0.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def shape_loss(
     config: Annotated[Path, typer.Option(help="Training config (its lambda_s is replaced by each λs).")] = Path("configs/align.toml"),
     init_from: Annotated[Optional[Path], typer.Option(help="Start every model from this checkpoint.")] = Path("policies/checkpoints/action_field.pt"),
     runs: Annotated[Path, typer.Option(help="Training folders: RUNS/ls<λs>.")] = Path("runs/align"),
-    evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/ls<λs>.")] = Path("eval/align_ablation"),
+    evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/ls<λs>.")] = Path("results/evaluations/align_ablation"),
     scenes: Annotated[int, typer.Option(help="Hard long-sleeve evaluation scenes per λs.", min=1)] = 30,
     workers: Annotated[int, typer.Option(help="Evaluation worker processes.", min=1)] = 2,
     max_actions: Annotated[int, typer.Option(help="Actions per trial (the paper's 36).", min=1)] = 36,

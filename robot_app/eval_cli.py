@@ -19,7 +19,7 @@ def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
 
 
 def eval_cmd(
-    out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("eval/default"),
+    out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("runs/eval"),
     policies: Annotated[str, typer.Option(help="Comma-separated: action_field (mirror-averaged), action_field_single (one image), spatial_action_map, heuristic, random, oracle (best of 16 tried pulls; ~12 s a step).")] = "action_field,heuristic,random",
     categories: Annotated[str, typer.Option(help="Comma-separated garment categories.")] = "long_sleeve,tshirt",
     difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
@@ -96,8 +96,8 @@ def eval_cmd(
 
 
 def compare_cmd(
-    a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/expert:action_field")],
-    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. eval/smoothing:heuristic")],
+    a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/oracle:action_field")],
+    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/smoothing:heuristic")],
 ) -> None:
     """Paired final coverage (final IoU for alignment folders) of two policies over the scenes both ran."""
     import json
