@@ -24,7 +24,7 @@ class CellPhysics:
     # 6 ms the tip pressing two layers against the table pushed one through
     # the other in 5 and 8 of 48 random pulls on hard tshirts and
     # long-sleeves, at 4 ms in 0 and 2, at 3 ms in none, nor did any blow up
-    # (Dec 15, bench/self_crossings.py --pull-timestep); a step costs the
+    # (bench/self_crossings.py --pull-timestep); a step costs the
     # same at any size, so 3 ms throughout would double the cost of a pull.
     fine_timesteps_s: tuple[float, ...] = (0.003, 0.0015)
     integrator: str = "discrete"
@@ -50,7 +50,7 @@ class CellPhysics:
     # clean at 5 mm, 4 of 12 at 3 mm; with it 12 of 12 at 3 mm), but the tip,
     # which meets the table, then squeezes it out from under itself: 4 and
     # 5 mm blew the contact solver up in 1-2 of 6 inward pulls on a flat
-    # towel or tshirt; 3 mm in none of 12 (Dec 15).
+    # towel or tshirt; 3 mm in none of 12.
     flex_radius_m: float = 0.003
     elastic_damping: float = 1.0e-2
     # Which elastic terms the flex computes ("both", "bend", "stretch").

@@ -37,9 +37,21 @@ POLICY_KINDS: tuple[PolicyKind, ...] = (
     PolicyKind("oracle", "action_field", "best of 16 pulls tried on the simulator (simulated cell only)",
                simulated_only=True),
 )
+
+
+@dataclass(frozen=True)
+class NetworkKind:
+    module: str
+    class_name: str
+    # One pass gives every pixel a pull (the action field): it trains on whole images, grouped by
+    # scene, and its maps, rim outwardness and pull ranking are drawn every epoch. The
+    # spatial action map scores a stack of rotated and scaled copies instead.
+    pixel_field: bool
+
+
 # Network kinds a checkpoint can hold, and the module and class that build them.
-NETWORKS = {"action_field": ("policies.network", "ActionFieldNet"),
-            "spatial_action_map": ("policies.spatial_action_map", "SpatialActionMapNet")}
+NETWORKS = {"action_field": NetworkKind("policies.network", "ActionFieldNet", pixel_field=True),
+            "spatial_action_map": NetworkKind("policies.spatial_action_map", "SpatialActionMapNet", pixel_field=False)}
 
 
 def policy_names() -> tuple[str, ...]:
@@ -58,13 +70,17 @@ def learned(names) -> tuple[str, ...]:
     return tuple(n for n in names if policy_kind(n).network is not None and not policy_kind(n).simulated_only)
 
 
+def network_spec(kind: str) -> NetworkKind:
+    if kind not in NETWORKS:
+        raise ConfigError(f"unknown network kind {kind!r}; choose one of {', '.join(NETWORKS)}")
+    return NETWORKS[kind]
+
+
 def network_class(kind: str):
     import importlib
 
-    if kind not in NETWORKS:
-        raise ConfigError(f"unknown network kind {kind!r}; choose one of {', '.join(NETWORKS)}")
-    module, name = NETWORKS[kind]
-    return getattr(importlib.import_module(module), name)
+    spec = network_spec(kind)
+    return getattr(importlib.import_module(spec.module), spec.class_name)
 
 
 def network_kind_of(net) -> str:

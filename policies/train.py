@@ -26,7 +26,7 @@ from policies.losses import LossWeights, action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
 from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
-from policies.registry import network_class
+from policies.registry import network_class, network_spec
 from policies.store import DataStore
 
 
@@ -315,7 +315,8 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
     net.train(training)
     sums: dict[str, float] = {}
     batches = 0
-    grouped = config.group_by_scene and config.model == "action_field"
+    field = network_spec(config.model).pixel_field
+    grouped = config.group_by_scene and field
     units: list = data.groups(idx) if grouped else list(idx)
     order = rng.permutation(len(units)) if training else np.arange(len(units))
     for start in range(0, len(order), config.batch_size):
@@ -329,7 +330,7 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
         device = next(net.parameters()).device
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
-            if config.model == "spatial_action_map":
+            if not field:
                 terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], StackConfig(),
                                                 config.loss.lambda_b)
             else:
@@ -413,12 +414,13 @@ def train(
     )
     rng = np.random.default_rng(config.seed + start_epoch)
     # The same 4 held-out scenes every epoch, so the pictures compare (the baseline has no per-pixel pull).
-    map_scenes = np.unique(data.scene[data.val_idx])[:4] if config.model == "action_field" else np.zeros(0, int)
+    field = network_spec(config.model).pixel_field
+    map_scenes = np.unique(data.scene[data.val_idx])[:4] if field else np.zeros(0, int)
     # The field's outwardness on the rim of up to 32 held-out scenes: a diagnostic (policies/map_figure.py).
-    rim_scenes = np.unique(data.scene[data.val_idx])[:32] if config.model == "action_field" else np.zeros(0, int)
+    rim_scenes = np.unique(data.scene[data.val_idx])[:32] if field else np.zeros(0, int)
     # Every held-out state with two or more labelled pulls: does the score rank them?
     val_states = np.unique(data.raw_scene[np.isin(data.scene_seed[data.raw_scene], data.val_seeds)])
-    rank_scenes = val_states if config.model == "action_field" else np.zeros(0, int)
+    rank_scenes = val_states if field else np.zeros(0, int)
     t_start = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         t0 = time.perf_counter()

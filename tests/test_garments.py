@@ -61,7 +61,7 @@ def test_the_even_mesh_has_edges_of_one_length_and_keeps_elements_further_apart_
     mesh = mesh_outline(outline)
     lengths = np.linalg.norm(np.diff(mesh.vertices_m[mesh.edges], axis=1)[:, 0], axis=1)
     assert np.percentile(lengths, 95) / np.percentile(lengths, 5) < 2.0
-    # Triangle's quality mesh with an area bound (the mesher before Dec 15) at the same count.
+    # Triangle's quality mesh with an area bound (the mesher of physics version 1) at the same count.
     import triangle
 
     n = len(outline.polygon_m)

@@ -40,7 +40,7 @@ def test_outward_edge_pulls_raise_coverage_on_average(hard_tshirt_snapshots):
             assert result.contact_made
             gains.append(cell.coverage() - before)
     assert blown_up == 0 and len(gains) == 9
-    # Measured +0.031 over these 9 pulls, every one a gain (cell 3, Dec 15);
+    # Measured +0.031 over these 9 pulls, every one a gain (physics version 3);
     # a pull that dragged the pile whole would average about zero.
     assert np.mean(gains) > 0.005
 
@@ -138,7 +138,7 @@ def test_200_random_pulls_stay_finite_and_above_the_table(hard_tshirt_snapshots,
     print(f"blow-ups detected: {blown_up}, vertices pressed into the table: {sunk}, "
           f"pulls that pushed a layer through another: {crossed}, of {_PULLS_PER_CHUNK}; "
           f"runs again at a finer step: {cell.fine_reruns - reruns}")
-    # Before the reruns (cell 2, Dec 15) the chunks had 3, 0, 1, 0 blow-ups and 1, 0, 2, 5 crossing pulls.
+    # Before the reruns (physics version 2) the chunks had 3, 0, 1, 0 blow-ups and 1, 0, 2, 5 crossing pulls.
     assert blown_up == 0
     assert sunk == 0
     assert crossed == 0

@@ -43,8 +43,8 @@ class TrialConfig:
     # A pull that gained less than repeat_min_gain is not tried again within
     # repeat_radius_px (camera pixels) of its start while another candidate
     # remains: a policy that sees a nearly unchanged image would otherwise
-    # repeat it (evaluations of Dec 13: 94 % of the action field's pulls
-    # started within 40 px of the one before). 0 turns the rule off.
+    # repeat it (in evaluations without the rule, 94 % of the action field's
+    # pulls started within 40 px of the one before). 0 turns the rule off.
     repeat_radius_px: float = 32.0
     repeat_min_gain: float = 0.01
     # After a force-limit abort: False ends the trial; True observes again and goes on from the new image.
