@@ -27,22 +27,10 @@ from drivers.protocols import ConnectedInWith
 from drivers.errors import ArmError, ConfigError, ForceLimitError, SafetyError
 from drivers.kinematics import URKinematics
 from drivers.types import PullCommand, PullResult
-from drivers.workspace import longest_slide_inside, shortened_note
+from drivers.workspace import Workspace, longest_slide_inside, shortened_note
 
 # Tool pointing straight down (tool z = base -z): rotation vector (pi, 0, 0).
 DOWN_RV = (np.pi, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class Workspace:
-    """Axis-aligned box in the base frame the TCP must stay inside."""
-
-    lo: tuple[float, float, float] = (-0.45, -0.75, -0.01)
-    hi: tuple[float, float, float] = (0.45, -0.2, 0.40)
-
-    def contains(self, p: np.ndarray, margin: float = 0.0) -> bool:
-        p = np.asarray(p)[:3]
-        return bool(np.all(p >= np.array(self.lo) - margin) and np.all(p <= np.array(self.hi) + margin))
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,29 @@
-"""Fitting a slide into a rectangular workspace, shared by the real and the simulated arm."""
+"""The box the tip must stay inside, and fitting a slide into it; shared by the real and the simulated arm."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Axis-aligned box in the arm's base frame the TCP must stay inside."""
+
+    lo: tuple[float, float, float] = (-0.45, -0.75, -0.01)
+    hi: tuple[float, float, float] = (0.45, -0.2, 0.40)
+
+    def contains(self, p: np.ndarray, margin: float = 0.0) -> bool:
+        p = np.asarray(p)[:3]
+        return bool(np.all(p >= np.array(self.lo) - margin) and np.all(p <= np.array(self.hi) + margin))
+
+    def contains_xy(self, p: np.ndarray) -> bool:
+        p = np.asarray(p)[:2]
+        return bool(np.all(p >= np.array(self.lo[:2]) - 1e-9) and np.all(p <= np.array(self.hi[:2]) + 1e-9))
+
+    def xy_text(self) -> str:
+        return f"x {self.lo[0]:.2f}..{self.hi[0]:.2f} m, y {self.lo[1]:.2f}..{self.hi[1]:.2f} m"
 
 
 def shortened_note(planned_m: float, fitted_m: float) -> str:

@@ -9,7 +9,7 @@ import numpy as np
 from drivers.protocols import ConnectedInWith
 from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
-from drivers.workspace import longest_slide_inside, shortened_note
+from drivers.workspace import Workspace, longest_slide_inside, shortened_note
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
@@ -68,10 +68,10 @@ class MockArm(ConnectedInWith):
                  shorten_to_workspace: bool = True, min_slide_m: float = 0.03) -> None:
         self.cell = cell
         self.config = config
-        # Half-extents of the rectangle the tip may work in: the table in the
-        # camera's view, less a margin, so no pull drags the garment out of sight.
-        view = np.array(cell.camera.view_extent_m) / 2 - margin_m
-        self.workspace_m = view
+        # The table in the camera's view (the cell's frame is centred under
+        # the camera), less a margin, so no pull drags the garment out of sight.
+        half = np.array(cell.camera.view_extent_m) / 2 - margin_m
+        self.workspace = Workspace((-half[0], -half[1], -0.01), (half[0], half[1], cell.camera.height_m))
         # As the UR driver does (drivers/ur_arm.py): a slide that would leave the
         # workspace is cut at its edge when at least min_slide_m remains.
         self.shorten_to_workspace = shorten_to_workspace
@@ -96,14 +96,13 @@ class MockArm(ConnectedInWith):
         start = np.asarray(command.start_base, dtype=float)
         direction = np.asarray(command.direction_base, dtype=float)
         direction = direction / max(float(np.linalg.norm(direction[:2])), 1e-12)
-        limit = np.broadcast_to(self.workspace_m, (2,))
-        distance, note = self._fitted_distance(start[:2], direction[:2], command.distance_m, limit)
+        distance, note = self._fitted_distance(start[:2], direction[:2], command.distance_m)
         end = start[:2] + direction[:2] * distance
         for name, point in (("start", start[:2]), ("end", end)):
-            if np.any(np.abs(point) > limit + 1e-9):
+            if not self.workspace.contains_xy(point):
                 raise SafetyError(
                     f"pull {name} ({point[0]:.3f}, {point[1]:.3f}) m is outside the workspace "
-                    f"(+-{limit[0]:.2f} x +-{limit[1]:.2f} m); choose another action"
+                    f"({self.workspace.xy_text()}); choose another action"
                 )
         theta = float(np.arctan2(direction[1], direction[0]))
         config = SimPullConfig(**{**self.config.__dict__, "press_force_n": command.press_force_n})
@@ -120,14 +119,13 @@ class MockArm(ConnectedInWith):
             result = replace(result, stop_reason=note)
         return result
 
-    def _fitted_distance(self, start: np.ndarray, direction: np.ndarray, distance_m: float,
-                         limit: np.ndarray) -> tuple[float, str]:
+    def _fitted_distance(self, start: np.ndarray, direction: np.ndarray, distance_m: float) -> tuple[float, str]:
         """The slide length to execute, and a note when it was cut at the workspace's edge."""
         end = start + direction * distance_m
-        inside = bool(np.all(np.abs(start) <= limit)) and not np.all(np.abs(end) <= limit)
-        if not (self.shorten_to_workspace and inside):
+        leaves = self.workspace.contains_xy(start) and not self.workspace.contains_xy(end)
+        if not (self.shorten_to_workspace and leaves):
             return distance_m, ""
-        fitted = longest_slide_inside(start, direction, distance_m, -limit, limit)
+        fitted = longest_slide_inside(start, direction, distance_m, self.workspace.lo[:2], self.workspace.hi[:2])
         if fitted < self.min_slide_m:
             return distance_m, ""  # too short to be worth making: refused below
         return fitted, shortened_note(distance_m, fitted)

@@ -151,7 +151,7 @@ def test_the_mock_arm_cuts_a_slide_at_the_workspace_edge_as_the_ur_driver_does()
 
     cell = SimCell(catalogue_outline("towel"))
     arm = MockArm(cell)
-    hx = float(np.broadcast_to(arm.workspace_m, (2,))[0])
+    hx = arm.workspace.hi[0]
     # From 0.10 m inside the edge, 0.30 m outwards: executed, cut to 0.10 m.
     start = np.array([hx - 0.10, 0.0, 0.0])
     result = arm.pull(PullCommand(start, np.array([1.0, 0.0, 0.0]), 0.30, 3.0))

@@ -8,6 +8,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from drivers.errors import ConfigError
+from drivers.workspace import Workspace
 from policies.heuristic import HeuristicPolicy
 from robot_app.trial_setup import SimTrialSetup, sim_trial_runner
 from trials.record import read_record
@@ -133,7 +134,7 @@ def test_a_pull_that_gained_nothing_is_tried_again_only_when_nothing_else_is_lef
 def test_actions_outside_the_workspace_are_refused_and_logged(tmp_path):
     setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
     runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=3, plateau_actions=0)))
-    runner.arm.workspace_m = 0.01  # nothing on the table is reachable
+    runner.arm.workspace = Workspace((-0.01, -0.01, -0.01), (0.01, 0.01, 1.0))  # nothing on the table is reachable
     result = runner.run()
     assert result.actions == 0
     assert result.stop_reason.startswith("no executable action")
