@@ -70,10 +70,15 @@ class TrainConfig:
     network: dict = field(default_factory=dict)
     # Train on the store's first share of scene seeds (in the order they were generated): a learning curve.
     data_fraction: float = 1.0
+    # Only the first max_seeds scene seeds the stores hold (0: all), before data_fraction: the points of
+    # a learning curve then stay the same while a generator keeps adding to the store.
+    max_seeds: int = 0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.data_fraction <= 1.0:
             raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
+        if self.max_seeds < 0:
+            raise ConfigError(f"max_seeds {self.max_seeds} must be 0 (all) or a count of scene seeds")
         if self.label not in ("coverage_delta", "iou_delta"):
             raise ConfigError(f"unknown label {self.label!r}; use coverage_delta (smoothing) or iou_delta (alignment)")
 
@@ -113,9 +118,16 @@ def held_out(seeds: np.ndarray, fraction: float, split_seed: int = 0) -> np.ndar
     return out
 
 
-def first_seeds(scene_seed: np.ndarray, samples: dict[str, np.ndarray], fraction: float) -> dict[str, np.ndarray]:
-    """The samples of the first ``fraction`` of the scene seeds, in the order the store holds them."""
+def first_seeds(scene_seed: np.ndarray, samples: dict[str, np.ndarray], fraction: float,
+                max_seeds: int = 0) -> dict[str, np.ndarray]:
+    """The samples of the first ``fraction`` of the scene seeds (of the first ``max_seeds`` when not 0),
+    in the order the store holds them."""
     order = list(dict.fromkeys(scene_seed.tolist()))
+    if max_seeds:
+        if max_seeds > len(order):
+            raise ConfigError(f"max_seeds {max_seeds}: the stores hold only {len(order)} scene seeds; "
+                              "give at most that, or 0 for all")
+        order = order[:max_seeds]
     keep = set(order[: max(1, math.ceil(fraction * len(order)))])
     rows = np.array([int(scene_seed[s]) in keep for s in samples["scene"]], bool)
     return {k: v[rows] for k, v in samples.items()}
@@ -181,8 +193,8 @@ class TrainingData:
         self.mask = scenes["mask"]
         self.target = scenes.get("target")  # (S, H, W) bool, or None
         self.scene_seed = scenes["seed"]
-        if config.data_fraction < 1.0:
-            samples = first_seeds(scenes["seed"], samples, config.data_fraction)
+        if config.data_fraction < 1.0 or config.max_seeds:
+            samples = first_seeds(scenes["seed"], samples, config.data_fraction, config.max_seeds)
         labels = samples[config.label].astype(np.float32)
         kept = prune_indices(labels, config.prune)
         self.raw_labels = labels
@@ -441,6 +453,7 @@ def train(
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
                           "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
+                          "seeds": int(len(np.unique(data.scene_seed[data.raw_scene]))),
                           "physics_version": stores[0].physics_version,
                           "validation_seeds": data.val_seeds}}
         if started_from is not None:

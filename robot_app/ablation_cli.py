@@ -129,3 +129,75 @@ def _plot(results, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+@ablation_app.command("learning-curve")
+def learning_curve(
+    data: Annotated[list[Path], typer.Option(help="Stores to train on (repeat), e.g. data/long_sleeve_expert.")],
+    fractions: Annotated[str, typer.Option(help="Comma-separated shares of the scene seeds, one model each.")] = "0.125,0.25,0.5,1",
+    max_seeds: Annotated[int, typer.Option(help="Pin the curve to the stores' first N scene seeds (0: all they hold now).", min=0)] = 0,
+    config: Annotated[Path, typer.Option(help="Training recipe of every point.")] = Path("configs/experiments/field_score.toml"),
+    epochs: Annotated[Optional[int], typer.Option(help="Override the recipe's epochs.", min=1)] = None,
+    threads: Annotated[Optional[int], typer.Option(help="Training threads.", min=1)] = None,
+    runs: Annotated[Path, typer.Option(help="Training folders: RUNS/f<share>.")] = Path("runs/learning_curve"),
+    evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/f<share>.")] = Path("results/evaluations/learning_curve"),
+    baseline: Annotated[Path, typer.Option(help="Evaluation folder with the heuristic and the shipped action field on the same scenes.")] = Path("results/evaluations/smoothing"),
+    categories: Annotated[str, typer.Option(help="Comma-separated garment categories (hard scenes).")] = "long_sleeve,tshirt",
+    scenes: Annotated[int, typer.Option(help="Evaluation scenes per category.", min=2)] = 30,
+    workers: Annotated[int, typer.Option(help="Evaluation worker processes.", min=1)] = 2,
+    out: Annotated[Path, typer.Option(help="Table (.md), plot (.png) and figures (.json) are written here, without suffix.")] = Path("results/tables/learning_curve"),
+) -> None:
+    """Train the action field from scratch on growing shares of a store, evaluate each on the same hard scenes,
+    and plot final coverage against the labelled pulls (does more data still pay?)."""
+    import json
+
+    from policies.store import DataStore
+    from policies.train import train
+    from policies.train_config import load_train_config
+    from robot_app.evaluation import EvalConfig, evaluate, read_results, write_reports
+    from robot_app.learning_curve import (CurvePoint, baseline_rows, finals, fractions_of, per_category, pooled,
+                                          point_config, training_facts, write_curve)
+
+    shares = fractions_of(fractions)
+    held = sum(len(set(DataStore.open(p).read_scenes(with_images=False)["seed"].tolist())) for p in data)
+    seeds = max_seeds or held
+    if seeds > held:
+        raise ConfigError(f"--max-seeds {seeds}: the stores hold {held} scene seeds")
+    typer.echo(f"learning curve over the first {seeds} scene seeds of {', '.join(map(str, data))}")
+    base = EvalConfig(categories=tuple(c for c in categories.split(",") if c), difficulties=("hard",), scenes=scenes,
+                      workers=workers)
+    reference_rows = baseline_rows(baseline, base)
+    heuristic = finals(reference_rows, "heuristic", base)
+    points = []
+    for share in shares:
+        tag = f"f{share:g}"
+        last, facts_file = runs / tag / "last.pt", evals / tag / "training.json"
+        if last.exists():
+            pinned = training_facts(last).get("max_seeds")
+            if pinned not in (None, seeds):
+                raise ConfigError(f"{runs / tag} was trained on the first {pinned} scene seeds, not {seeds}: pass "
+                                  f"--max-seeds {pinned}, or another --runs")
+        cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "data_fraction": share, "max_seeds": seeds})
+        evaluation = point_config(base, last)
+        done = [r for r in read_results(evals / tag) if "coverages" in r] if (evals / tag).exists() else []
+        whole = len(finals(done, "action_field", evaluation)) == scenes * len(base.categories)
+        if whole and facts_file.exists() and not last.exists():
+            typer.echo(f"share {share:g}: reading the finished evaluation in {evals / tag} ({runs / tag} holds no model)")
+            rows, facts = done, json.loads(facts_file.read_text())
+        else:
+            typer.echo(f"share {share:g}: training in {runs / tag}")
+            last = train(data, runs / tag, cfg, progress=typer.echo)
+            facts = {k: v for k, v in training_facts(last).items() if k != "max_seeds"}
+            typer.echo(f"share {share:g}: {facts.get('samples')} labelled pulls; evaluating in {evals / tag}")
+            rows = evaluate(evals / tag, evaluation)
+            write_reports(evals / tag, rows, evaluation)
+            facts_file.write_text(json.dumps({**facts, "fraction": share, "max_seeds": seeds}, indent=2) + "\n")
+        values = finals(rows, "action_field", evaluation)
+        points.append(CurvePoint(share, int(facts.get("samples", 0)), int(facts.get("seeds", 0)),
+                                 pooled("action_field", values, heuristic), per_category(values)))
+    references = [pooled("heuristic", heuristic, heuristic),
+                  pooled("action field (shipped)", finals(reference_rows, "action_field", base), heuristic)]
+    written = write_curve(points, references, base, out)
+    typer.echo(out.with_suffix(".md").read_text())
+    typer.echo("wrote " + ", ".join(map(str, written)))
+

@@ -464,5 +464,10 @@ def test_a_data_fraction_keeps_whole_seeds_in_store_order():
     half = first_seeds(scene_seed, samples, 0.5)  # seeds 7 and 3, the first two of four
     assert half["scene"].tolist() == [0, 1, 1, 2]
     assert first_seeds(scene_seed, samples, 1.0)["scene"].tolist() == samples["scene"].tolist()
+    # Pinned to the first three seeds (7, 3, 9): a store that grew past them gives the same points.
+    assert first_seeds(scene_seed, samples, 1.0, max_seeds=3)["scene"].tolist() == [0, 1, 1, 2, 3, 4, 5]
+    assert first_seeds(scene_seed, samples, 0.5, max_seeds=3)["scene"].tolist() == [0, 1, 1, 2]
+    with pytest.raises(ConfigError, match="only 4 scene seeds"):
+        first_seeds(scene_seed, samples, 1.0, max_seeds=5)
     with pytest.raises(ConfigError, match="data_fraction"):
         TrainConfig(data_fraction=0.0)
