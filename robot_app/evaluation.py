@@ -75,7 +75,8 @@ def read_results(out: Path) -> list[dict]:
     return rows
 
 
-_POLICIES: dict[tuple[str, str], object] = {}
+# Policies built in this process (a worker runs many scenes), by what builds them.
+_POLICIES: dict[tuple, object] = {}
 
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
@@ -202,9 +203,12 @@ def _policy(name: str, seed: int, config: EvalConfig):
     from policies.registry import length_scale_for
 
     scale = length_scale_for(name, config.pull_length_scale)
-    key = (name, config.task, scale)
+    weights = checkpoint_path(name, config)
+    # Everything that makes the policy: one process may evaluate several checkpoints in turn (an ablation).
+    stamp = weights.stat().st_mtime_ns if weights is not None and weights.exists() else None
+    key = (name, config.task, scale, config.backend, str(weights), stamp)
     if key not in _POLICIES:
-        _POLICIES[key] = make_policy(name, seed, checkpoint_path(name, config), config.backend, config.task, scale)
+        _POLICIES[key] = make_policy(name, seed, weights, config.backend, config.task, scale)
     return _POLICIES[key]
 
 

@@ -176,3 +176,16 @@ def test_paired_differences_pair_scenes_by_seed_across_folders():
     assert row.n == 3  # seeds 1-3: those both finished
     assert row.difference == pytest.approx(np.mean([0.05 + 0.01 * s for s in (1, 2, 3)]))
     assert row.se == pytest.approx(np.std([0.06, 0.07, 0.08], ddof=1) / np.sqrt(3))
+
+
+def test_one_process_evaluating_two_checkpoints_in_turn_runs_each_with_its_own_weights():
+    from policies.registry import CHECKPOINTS
+    from robot_app.evaluation import _policy
+
+    shipped = EvalConfig(policies=("action_field_single",))
+    other = replace(shipped, checkpoint=str(CHECKPOINTS / "action_field_align.pt"))
+    first, second = _policy("action_field_single", 0, shipped), _policy("action_field_single", 0, other)
+    assert first is not second
+    assert _policy("action_field_single", 1, shipped) is first  # the next scene reuses the loaded one
+    a, b = (next(iter(p.net.state_dict().values())) for p in (first, second))
+    assert not (a == b).all()
