@@ -128,9 +128,8 @@ def _plot(points: list[CurvePoint], references: list[PooledFinal], path: Path) -
     x = [p.pulls for p in points]
     ax.errorbar(x, [p.final.mean for p in points], yerr=[p.final.se for p in points], marker="o", capsize=3,
                 label="action field, trained from scratch")
-    styles = ["k--", "k:", "k-."]
-    for r, style in zip(references, styles):
-        ax.axhline(r.mean, color="k", linestyle=style[1:], linewidth=1, label=f"{r.policy} ({r.mean:.3f})")
+    for r, style in zip(references, ("--", ":", "-.")):
+        ax.axhline(r.mean, color="k", linestyle=style, linewidth=1, label=f"{r.policy} ({r.mean:.3f})")
     ax.set_xscale("log", base=2)
     ax.set_xlabel("labelled pulls trained on")
     ax.set_ylabel("final coverage (hard scenes)")
