@@ -90,8 +90,8 @@ def shape_loss(
 
 
 def finished_rows(folder: Path, config) -> list[dict] | None:
-    """The action-field rows of a whole alignment evaluation in ``folder`` made with ``config``'s
-    outcome settings (scenes, actions, physics), or None when any is missing or differs."""
+    """The action-field rows of a whole evaluation in ``folder`` (every scene of ``config``'s categories and
+    difficulties) made with its outcome settings (scenes, actions, physics), or None when any is missing or differs."""
     import json
 
     from robot_app.evaluation import read_results, same_outcome_settings
@@ -101,9 +101,10 @@ def finished_rows(folder: Path, config) -> list[dict] | None:
         return None
     before = json.loads(path.read_text())
     same = same_outcome_settings(before, config) and before.get("first_seed") == config.first_seed
-    rows = [r for r in read_results(folder) if r.get("policy") == "action_field" and r.get("difficulty") == "hard"
-            and r.get("category") == "long_sleeve" and r.get("seed", -1) - config.first_seed in range(config.scenes)]
-    return rows if same and len(rows) == config.scenes else None
+    rows = [r for r in read_results(folder) if r.get("policy") == "action_field" and r.get("difficulty") in config.difficulties
+            and r.get("category") in config.categories and r.get("seed", -1) - config.first_seed in range(config.scenes)]
+    whole = len(rows) == config.scenes * len(config.categories) * len(config.difficulties)
+    return rows if same and whole else None
 
 
 def _plot(results, path: Path) -> None:
@@ -154,7 +155,7 @@ def learning_curve(
     from policies.store import DataStore
     from policies.train import train
     from policies.train_config import load_train_config
-    from robot_app.evaluation import EvalConfig, evaluate, read_results, write_reports
+    from robot_app.evaluation import EvalConfig, evaluate, write_reports
     from robot_app.learning_curve import (CurvePoint, baseline_rows, finals, fractions_of, per_category, pooled,
                                           point_config, training_facts, write_curve)
 
@@ -172,18 +173,18 @@ def learning_curve(
     for share in shares:
         tag = f"f{share:g}"
         last, facts_file = runs / tag / "last.pt", evals / tag / "training.json"
-        if last.exists():
-            pinned = training_facts(last).get("max_seeds")
+        trained = training_facts(last) if last.exists() else {}
+        if trained:
+            pinned = trained.get("max_seeds")
             if pinned not in (None, seeds):
                 raise ConfigError(f"{runs / tag} was trained on the first {pinned} scene seeds, not {seeds}: pass "
                                   f"--max-seeds {pinned}, or another --runs")
         cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "data_fraction": share, "max_seeds": seeds})
         evaluation = point_config(base, last)
-        done = [r for r in read_results(evals / tag) if "coverages" in r] if (evals / tag).exists() else []
-        whole = len(finals(done, "action_field", evaluation)) == scenes * len(base.categories)
-        if whole and facts_file.exists() and not last.exists():
+        finished = finished_rows(evals / tag, evaluation)
+        if finished is not None and facts_file.exists() and not last.exists():
             typer.echo(f"share {share:g}: reading the finished evaluation in {evals / tag} ({runs / tag} holds no model)")
-            rows, facts = done, json.loads(facts_file.read_text())
+            rows, facts = finished, json.loads(facts_file.read_text())
         else:
             typer.echo(f"share {share:g}: training in {runs / tag}")
             last = train(data, runs / tag, cfg, progress=typer.echo)
