@@ -44,6 +44,9 @@ class ActionFieldPolicy:
         fold_batch_norm(self.net)
         self.net = self.net.to(memory_format=torch.channels_last)
         self.spec = PolicyImageSpec(net.config.width, net.config.height)
+        # A target-conditioned network (alignment to any target) takes the target mask as a fourth channel.
+        self.conditioned = net.config.target_input
+        self.target: np.ndarray | None = None  # at the policy's resolution
         self.mirror_average = mirror_average
         # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
         self.length_scale = check_length_scale(length_scale)
@@ -58,7 +61,7 @@ class ActionFieldPolicy:
                                   variant="mirror4" if mirror_average else "")
         self.backend = self.runner.backend
         if self.backend == "openvino":  # compile now, not in the first decision of a trial
-            self.runner(np.zeros((1, 3, self.spec.height, self.spec.width), np.uint8))
+            self.runner(np.zeros((1, net.config.in_channels, self.spec.height, self.spec.width), np.uint8))
 
     @property
     def views(self) -> int:
@@ -72,9 +75,20 @@ class ActionFieldPolicy:
         net, _ = load_checkpoint(path, kind="action_field")
         return cls(net, threads, mirror_average, backend, path, precision, length_scale)
 
+    def set_target(self, target_mask: np.ndarray) -> None:
+        """The alignment target, a mask of the frame's size; a fixed-target network keeps it and is not told."""
+        self.target = self.spec.resize_mask(np.asarray(target_mask, bool))
+
     def network_input(self, rgb: np.ndarray) -> np.ndarray:
-        """(1, 3, H, W) uint8: the image at the network's resolution."""
-        return np.ascontiguousarray(self.spec.resize_rgb(rgb).transpose(2, 0, 1)[None])
+        """(1, 3, H, W) uint8: the image at the network's resolution; (1, 4, H, W) with the target mask (0 or
+        255) last for a target-conditioned network."""
+        image = self.spec.resize_rgb(rgb)
+        if self.conditioned:
+            if self.target is None:
+                raise PolicyError("this action field aligns to a target it is given (a target-conditioned model): "
+                                  "run it with --task align")
+            image = np.concatenate([image, (self.target * 255).astype(np.uint8)[..., None]], axis=-1)
+        return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
 
     def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
         """The maps at the policy's resolution (mirror-averaged unless turned off)."""

@@ -63,3 +63,9 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
         raise PolicyError(f"checkpoint {path} does not match this network ({str(exc)[:200]}); retrain it") from None
     net.eval()
     return net, payload
+
+
+def takes_target(path: Path) -> bool:
+    """Whether the checkpoint at ``path`` is an action field that takes its alignment target as an input."""
+    net, _ = load_checkpoint(path)
+    return bool(getattr(net.config, "target_input", False))

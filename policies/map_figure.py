@@ -17,7 +17,7 @@ from policies.network import ActionFieldNet
 
 @torch.inference_mode()
 def predict_maps(net: ActionFieldNet, rgb: np.ndarray) -> dict[str, np.ndarray]:
-    """Maps for a batch of (N, H, W, 3) uint8 images at the network's resolution."""
+    """Maps for a batch of (N, H, W, 3) uint8 images at the network's resolution ((N, H, W, 4) with a target)."""
     was_training = net.training
     net.eval()
     device = next(net.parameters()).device
@@ -71,8 +71,10 @@ def write_map_figure(net: ActionFieldNet, rgb: np.ndarray, mask: np.ndarray, pat
         dist = maps["distance_px"][i]
         r, c = np.unravel_index(np.nanargmax(score), score.shape) if m.any() else (0, 0)
         ax = axes[i, 0]
-        ax.imshow(rgb[i])
+        ax.imshow(rgb[i][..., :3])
         ax.contour(m, levels=[0.5], colors="yellow", linewidths=0.7)
+        if rgb.shape[-1] == 4:  # a target-conditioned network's input: the target's outline too
+            ax.contour(rgb[i][..., 3] > 127, levels=[0.5], colors="cyan", linewidths=0.7)
         ax.arrow(c, r, dist[r, c] * np.cos(theta[r, c]), dist[r, c] * np.sin(theta[r, c]), color="red", width=0.8,
                  length_includes_head=True)
         ax.set_title("image, best pull" if i == 0 else "")

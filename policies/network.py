@@ -8,7 +8,8 @@ is ever downloaded.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import copy
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -38,12 +39,18 @@ class NetworkConfig:
     d_b_px: float | None = None  # None: the paper's 10 px scaled to the width
     d_scale: float = D_SCALE
     d_offset: float = D_OFFSET
+    # Alignment to any target: the target mask is a fourth input channel (0 or 255 beside the image's RGB).
+    target_input: bool = False
 
     def __post_init__(self) -> None:
         # A decoder of other length would silently drop skips (zip stops at the shorter).
         if len(self.decoder_channels) != 5 or len(self.score_channels) != 3:
             raise ConfigError(f"decoder_channels needs 5 widths (one per stage: 1/16, 1/8, 1/4, 1/2, full) and "
                               f"score_channels 3; got {list(self.decoder_channels)} and {list(self.score_channels)}")
+
+    @property
+    def in_channels(self) -> int:
+        return 4 if self.target_input else 3
 
     @property
     def d_base_px(self) -> float:
@@ -85,9 +92,9 @@ class BasicBlock(nn.Module):
 class ResNet18Encoder(nn.Module):
     """torchvision's resnet18 without avgpool/fc; returns the stage features."""
 
-    def __init__(self) -> None:
+    def __init__(self, in_channels: int = 3) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
+        self.conv1 = nn.Conv2d(in_channels, 64, 7, 2, 3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, 1)
@@ -113,9 +120,9 @@ class ProgressiveDecoder(nn.Module):
     """Upsample the deepest features and concatenate each shallower stage in turn,
     finishing with the input image itself at full resolution."""
 
-    def __init__(self, channels: tuple[int, int, int, int, int]) -> None:
+    def __init__(self, channels: tuple[int, int, int, int, int], in_channels: int = 3) -> None:
         super().__init__()
-        skips = (256, 128, 64, 64, 3)  # l3, l2, l1, c1, image
+        skips = (256, 128, 64, 64, in_channels)  # l3, l2, l1, c1, image
         blocks = []
         cin = 512
         for skip, cout in zip(skips, channels):
@@ -199,8 +206,8 @@ class ActionFieldNet(nn.Module):
     def __init__(self, config: NetworkConfig = NetworkConfig()) -> None:
         super().__init__()
         self.config = config
-        self.encoder = ResNet18Encoder()
-        self.decoder = ProgressiveDecoder(config.decoder_channels)
+        self.encoder = ResNet18Encoder(config.in_channels)
+        self.decoder = ProgressiveDecoder(config.decoder_channels, config.in_channels)
         c = self.decoder.out_channels
         self.score_head = ScoreHead(c, config.score_channels, config.se_reduction)
         self.angle_head = AngleHead(c, config.angle_hidden)
@@ -209,12 +216,38 @@ class ActionFieldNet(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, rgb_uint8: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``rgb_uint8``: (B, 3, H, W) values 0..255 (uint8 or float)."""
-        x = (rgb_uint8.float() / 255.0 - self.mean) / self.std
+        """``rgb_uint8``: (B, 3, H, W) values 0..255 (uint8 or float); with ``target_input`` (B, 4, H, W),
+        the target mask (0 or 255) last."""
+        x = rgb_uint8.float() / 255.0
+        if self.config.target_input:
+            x = torch.cat([(x[:, :3] - self.mean) / self.std, x[:, 3:] * 2.0 - 1.0], dim=1)
+        else:
+            x = (x - self.mean) / self.std
         feats = self.encoder(x)
         h = self.decoder(feats, x)
         sin, cos = self.angle_head(h)
         return {"score": self.score_head(h), "sin": sin, "cos": cos, "distance_px": self.distance_head(h)}
+
+
+def with_target_input(net: ActionFieldNet) -> ActionFieldNet:
+    """A target-conditioned copy of ``net``: the same function of the image, the target channel's weights zero.
+
+    Training from a smoothing or fixed-target model then starts from what it knows and learns the
+    target's part from nothing.
+    """
+    if net.config.target_input:
+        return copy.deepcopy(net)
+    out = ActionFieldNet(replace(net.config, target_input=True))
+    state = net.state_dict()
+    own = out.state_dict()
+    for key, value in state.items():
+        if own[key].shape != value.shape:  # the first convolution and the decoder's last skip gain a channel
+            widened = torch.zeros_like(own[key])
+            widened[:, : value.shape[1]] = value
+            value = widened
+        own[key] = value
+    out.load_state_dict(own)
+    return out
 
 
 def load_backbone_weights(net: ActionFieldNet, path: Path) -> list[str]:

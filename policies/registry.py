@@ -96,13 +96,15 @@ def check_task(task: str) -> str:
     return task
 
 
-def task_checkpoint(name: str, task: str) -> Path | None:
-    """The shipped checkpoint of policy ``name`` for ``task`` (None for the baselines without one)."""
+def task_checkpoint(name: str, task: str, any_target: bool = False) -> Path | None:
+    """The shipped checkpoint of policy ``name`` for ``task`` (None for the baselines without one);
+    ``any_target``: the alignment model that takes its target as an input (``_align_any``)."""
     kind = policy_kind(name)
     if kind.network is None:
         return None
-    suffix = "" if check_task(task) == "smooth" else "_align"
-    return CHECKPOINTS / f"{kind.network}{suffix}.pt"
+    if check_task(task) == "smooth":
+        return CHECKPOINTS / f"{kind.network}.pt"
+    return CHECKPOINTS / f"{kind.network}_align{'_any' if any_target else ''}.pt"
 
 
 class FixedTargetPolicy:
@@ -161,8 +163,12 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
     if kind.network == "action_field":
         from policies.action_field import ActionFieldPolicy
 
-        return ActionFieldPolicy.from_checkpoint(weights, mirror_average=name == "action_field", backend=backend,
-                                                 length_scale=length_scale)
+        policy = ActionFieldPolicy.from_checkpoint(weights, mirror_average=name == "action_field", backend=backend,
+                                                   length_scale=length_scale)
+        if policy.conditioned:
+            raise ConfigError(f"{weights} is an alignment model that takes a target (target-conditioned); "
+                              "use it with --task align")
+        return policy
     from policies.spatial_action_map import load_sam_checkpoint
 
     return load_sam_checkpoint(weights, backend)
@@ -183,10 +189,13 @@ def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: st
                           "and pass it with --checkpoint, or use --policy heuristic")
     if policy_kind(name).network == "action_field":
         from policies.action_field import ActionFieldPolicy
+        from policies.checkpoint import load_checkpoint
 
-        # One image, not the mirror average: a left-right mirror turns the target (neck to the right) into
-        # another one, so the mirrored field would pull towards a target the trial does not have.
-        policy = ActionFieldPolicy.from_checkpoint(weights, mirror_average=False, backend=backend)
+        net, _ = load_checkpoint(weights, kind="action_field")
+        # A fixed-target model runs one image, not the mirror average: a left-right mirror turns the target
+        # (neck to the right) into another one, so the mirrored field would pull towards a target the trial
+        # does not have. A target-conditioned model sees the target mirrored with the image.
+        policy = ActionFieldPolicy(net, mirror_average=net.config.target_input, backend=backend, checkpoint=weights)
         policy.name = name
-        return for_alignment(policy)
+        return policy
     return for_alignment(make_policy(name, seed, weights, backend))

@@ -87,13 +87,39 @@ def polygon_mask(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
     return mask.astype(bool)
 
 
+def fits_view(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Which outline points keep the view's margin from the image's border."""
+    mx, my = VIEW_MARGIN_FRACTION * width, VIEW_MARGIN_FRACTION * height
+    return (points_px[:, 0] >= mx) & (points_px[:, 0] <= width - 1 - mx) & \
+           (points_px[:, 1] >= my) & (points_px[:, 1] <= height - 1 - my)
+
+
+def random_fitting_pose(outline: GarmentOutline, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
+                        rng: np.random.Generator, tries: int = 50) -> TargetPose:
+    """A random target pose the whole outline fits in the view at: a uniform turn, then a uniform shift
+    among the centres that keep the turned outline in view (the paper's pose when no turn fits)."""
+    centre = paper_pose(intrinsics, T_base_camera)
+    centre_px = np.array([intrinsics.cx, intrinsics.cy])
+    mx, my = VIEW_MARGIN_FRACTION * intrinsics.width, VIEW_MARGIN_FRACTION * intrinsics.height
+    for _ in range(tries):
+        yaw = float(rng.uniform(-180.0, 180.0))
+        pts = target_pixels(outline, intrinsics, T_base_camera, TargetPose(centre.x_m, centre.y_m, yaw, centre.z_m))
+        lo = np.array([mx, my]) - pts.min(axis=0)
+        hi = np.array([intrinsics.width - 1 - mx, intrinsics.height - 1 - my]) - pts.max(axis=0)
+        if np.any(lo > hi):
+            continue
+        shifted = centre_px + rng.uniform(lo, hi)
+        xy = pixel_to_table(float(shifted[0]), float(shifted[1]), intrinsics, T_base_camera, centre.z_m)
+        pose = TargetPose(float(xy[0]), float(xy[1]), yaw, centre.z_m)
+        if fits_view(target_pixels(outline, intrinsics, T_base_camera, pose), intrinsics.width, intrinsics.height).all():
+            return pose
+    return centre
+
+
 def check_pose_fits(outline: GarmentOutline, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
                     pose: TargetPose) -> None:
     """Refuse a target the garment cannot be pulled into: any part of it outside the camera's view."""
-    pts = target_pixels(outline, intrinsics, T_base_camera, pose)
-    mx, my = VIEW_MARGIN_FRACTION * intrinsics.width, VIEW_MARGIN_FRACTION * intrinsics.height
-    outside = (pts[:, 0] < mx) | (pts[:, 0] > intrinsics.width - 1 - mx) | \
-              (pts[:, 1] < my) | (pts[:, 1] > intrinsics.height - 1 - my)
+    outside = ~fits_view(target_pixels(outline, intrinsics, T_base_camera, pose), intrinsics.width, intrinsics.height)
     if outside.any():
         centre = paper_pose(intrinsics, T_base_camera)
         raise ConfigError(

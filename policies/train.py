@@ -24,7 +24,7 @@ from policies.augment import augment, mirror_top_bottom
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import LossWeights, action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
-from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights
+from policies.network import ActionFieldNet, NetworkConfig, load_backbone_weights, with_target_input
 from policies.spatial_action_map import SpatialActionMapNet, StackConfig, spatial_action_map_loss
 from policies.registry import network_class, network_spec
 from policies.store import DataStore
@@ -73,6 +73,11 @@ class TrainConfig:
     # Only the first max_seeds scene seeds the stores hold (0: all), before data_fraction: the points of
     # a learning curve then stay the same while a generator keeps adding to the store.
     max_seeds: int = 0
+    # Alignment to any target: the target mask is an input channel, and each scene is trained towards
+    # target_variants targets (the paper's pose and random ones it fits at), labelled from the masks the
+    # store kept after each pull; scenes without them train towards the paper's pose only.
+    conditioned: bool = False
+    target_variants: int = 8
 
     def __post_init__(self) -> None:
         if not 0.0 < self.data_fraction <= 1.0:
@@ -81,12 +86,17 @@ class TrainConfig:
             raise ConfigError(f"max_seeds {self.max_seeds} must be 0 (all) or a count of scene seeds")
         if self.label not in ("coverage_delta", "iou_delta"):
             raise ConfigError(f"unknown label {self.label!r}; use coverage_delta (smoothing) or iou_delta (alignment)")
+        if self.conditioned and (self.label != "iou_delta" or self.model != "action_field"):
+            raise ConfigError("a target-conditioned model is an action field trained for alignment (label iou_delta)")
+        if self.target_variants < 1:
+            raise ConfigError(f"target_variants {self.target_variants} must be at least 1 (the paper's pose)")
 
     @property
     def alignment(self) -> bool:
         """Trained for one target pose: only the top-bottom mirror keeps a pull's IoU label (the target,
-        neck to the image's right, is its own mirror image top to bottom); turns and left-right mirrors do not."""
-        return self.label == "iou_delta"
+        neck to the image's right, is its own mirror image top to bottom); turns and left-right mirrors do not.
+        A target-conditioned model sees its target, which turns and mirrors with the scene."""
+        return self.label == "iou_delta" and not self.conditioned
 
 
 def prune_indices(labels: np.ndarray, config: PruneConfig) -> np.ndarray:
@@ -142,6 +152,11 @@ def colour_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 # Target masks of a store's scenes that were made before stores kept them: (seeds, categories, (H, W)) -> (S, H, W).
 TargetProvider = Callable[[np.ndarray, np.ndarray, tuple[int, int]], np.ndarray]
+# Targets of a target-conditioned model's training: (seeds, categories, (H, W), variants) -> (S, variants, H, W),
+# the paper's pose first.
+TargetBank = Callable[[np.ndarray, np.ndarray, tuple[int, int], int], np.ndarray]
+# A turn that changes a target's area by more than this (it left the view, or the border was smeared in) is not used.
+MAX_TARGET_CHANGE = 0.02
 
 
 def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | None = None
@@ -179,29 +194,49 @@ def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | N
 
 
 class TrainingData:
-    """Everything in memory: the stores' images are small (128x96)."""
+    """Everything in memory: the stores' images are small (128x96).
+
+    A row is one labelled pull towards one target: ``scene`` (the state's image), ``variant`` (which of the
+    scene's targets; always 0, the store's own, unless the model is target-conditioned), ``action``, ``label``.
+    """
 
     def __init__(self, store: DataStore | Sequence[DataStore], config: TrainConfig,
-                 target_provider: TargetProvider | None = None) -> None:
+                 target_provider: TargetProvider | None = None, target_bank: TargetBank | None = None) -> None:
         stores = [store] if isinstance(store, DataStore) else list(store)
         if config.loss.lambda_s > 0 and target_provider is None and not all(s.has_targets for s in stores):
             raise ConfigError("the shape loss (lambda_s > 0) needs each scene's target mask; these stores were made "
                               "before they kept one: train with `robot-app train` (it draws them from the scenes' "
                               "seeds) or generate alignment data (docs/alignment.md)")
+        if config.conditioned and target_bank is None:
+            raise ConfigError("a target-conditioned model needs its training targets drawn from the scenes' seeds: "
+                              "train it with `robot-app train --conditioned`")
         scenes, samples = read_stores(stores, target_provider if config.loss.lambda_s > 0 else None)
         self.rgb = scenes["rgb"]
         self.mask = scenes["mask"]
         self.target = scenes.get("target")  # (S, H, W) bool, or None
         self.scene_seed = scenes["seed"]
+        self.conditioned = config.conditioned
+        # (S, V, H, W): the targets a conditioned model trains towards, the paper's pose first.
+        self.bank = (target_bank(scenes["seed"], scenes["category"], stores[0].image_shape, config.target_variants)
+                     if config.conditioned else None)
+        after = _after_masks(stores) if config.conditioned else None
         if config.data_fraction < 1.0 or config.max_seeds:
+            if after is not None:
+                samples["after_row"] = np.arange(len(samples["scene"]))
             samples = first_seeds(scenes["seed"], samples, config.data_fraction, config.max_seeds)
+            if after is not None:
+                after = after[samples.pop("after_row")]
         labels = samples[config.label].astype(np.float32)
-        kept = prune_indices(labels, config.prune)
         self.raw_labels = labels
         self.raw_scene, self.raw_action = samples["scene"], samples["action"]
-        self.scene = samples["scene"][kept]
-        self.action = samples["action"][kept].astype(np.float32)
-        self.label = labels[kept]
+        rows, variant, row_labels = np.arange(len(labels)), np.zeros(len(labels), int), labels
+        if self.bank is not None:
+            rows, variant, row_labels = self._other_targets(samples["scene"], labels, after)
+        kept = prune_indices(row_labels, config.prune)
+        self.scene = samples["scene"][rows][kept]
+        self.variant = variant[kept]
+        self.action = samples["action"][rows][kept].astype(np.float32)
+        self.label = row_labels[kept]
         scene_ids = np.unique(self.scene)
         val_scenes = set(scene_ids[held_out(self.scene_seed[scene_ids], config.val_fraction, config.seed)].tolist())
         self.val_seeds = sorted(int(self.scene_seed[i]) for i in val_scenes)
@@ -209,17 +244,46 @@ class TrainingData:
         self.train_idx = np.flatnonzero(~is_val)
         self.val_idx = np.flatnonzero(is_val)
 
+    def _other_targets(self, scene: np.ndarray, labels: np.ndarray, after: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every pull towards the paper's pose (its stored label), and each pull whose after-mask the store
+        kept towards each other target too: the IoU change computed from the masks before and after."""
+        rows, variant, out = [np.arange(len(labels))], [np.zeros(len(labels), int)], [labels]
+        kept = np.flatnonzero(after.any(axis=(1, 2)))
+        for v in range(1, self.bank.shape[1]):
+            for part in np.array_split(kept, max(1, len(kept) // 4096)):
+                target = self.bank[scene[part], v]
+                before = self.mask[scene[part]]
+                rows.append(part)
+                variant.append(np.full(len(part), v))
+                out.append((_iou(after[part], target) - _iou(before, target)).astype(np.float32))
+        return np.concatenate(rows), np.concatenate(variant), np.concatenate(out)
+
+    def _target(self, scene: int, variant: int) -> np.ndarray | None:
+        if self.bank is not None:
+            return self.bank[scene, variant]
+        return self.target[scene] if self.target is not None else None
+
+    def network_images(self, scenes: np.ndarray) -> np.ndarray:
+        """(N, H, W, C) uint8 network inputs of whole scenes: the image, and for a target-conditioned model the
+        paper's pose as the fourth channel (its stored labels are towards it)."""
+        if self.bank is None:
+            return self.rgb[scenes]
+        return np.concatenate([self.rgb[scenes], (self.bank[scenes, 0] * 255).astype(np.uint8)[..., None]], axis=-1)
+
     def groups(self, idx: np.ndarray) -> list[np.ndarray]:
-        """``idx`` split into one array per scene, in scene order."""
+        """``idx`` split into one array per (scene, target), in that order."""
         idx = np.asarray(idx)
-        order = idx[np.argsort(self.scene[idx], kind="stable")]
-        cuts = np.flatnonzero(np.diff(self.scene[order])) + 1
+        key = self.scene * (1 + int(self.variant.max(initial=0))) + self.variant
+        order = idx[np.argsort(key[idx], kind="stable")]
+        cuts = np.flatnonzero(np.diff(key[order])) + 1
         return np.split(order, cuts) if len(order) else []
 
-    def _augmented(self, scene: int, action: np.ndarray, rng: np.random.Generator | None, rotations: bool,
-                   alignment: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        rgb, mask = self.rgb[scene], self.mask[scene]
-        target = self.target[scene] if self.target is not None else None
+    def _augmented(self, scene: int, variant: int, action: np.ndarray, rng: np.random.Generator | None,
+                   rotations: bool, alignment: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        rgb, mask, target = self.rgb[scene], self.mask[scene], self._target(scene, variant)
+        if self.conditioned:
+            return self._augmented_with_target(rgb, mask, target, action, rng, rotations)
         if rng is None:
             return rgb, mask, action, target
         if alignment:
@@ -232,6 +296,22 @@ class TrainingData:
         return (np.ascontiguousarray(rgb), np.ascontiguousarray(mask), action,
                 np.ascontiguousarray(target) if target is not None else None)
 
+    @staticmethod
+    def _augmented_with_target(rgb, mask, target, action, rng, rotations):
+        """The target rides as a fourth channel, so mirrors and turns move it with the scene."""
+        stacked = np.concatenate([rgb, (target * 255).astype(np.uint8)[..., None]], axis=-1)
+        if rng is None:
+            return stacked, mask, action, target
+        area = int(target.sum())
+        for turn in (rotations, False):
+            out_rgb, out_mask, out_action = augment(stacked, mask, action, rng, turn)
+            out_target = out_rgb[..., 3] > 127
+            if abs(int(out_target.sum()) - area) <= MAX_TARGET_CHANGE * area:
+                break
+        out_rgb = np.concatenate([colour_jitter(out_rgb[None, ..., :3], rng)[0],
+                                  (out_target * 255).astype(np.float32)[..., None]], axis=-1)
+        return np.ascontiguousarray(out_rgb), np.ascontiguousarray(out_mask), out_action, np.ascontiguousarray(out_target)
+
     def scene_batch(self, groups: list[np.ndarray], rng: np.random.Generator | None, score_scale: float,
                     rotations: bool = True, alignment: bool = False) -> dict[str, torch.Tensor]:
         """One augmented copy of each group's image, and every pull of it.
@@ -242,8 +322,9 @@ class TrainingData:
         """
         rgbs, masks, targets, actions, labels, image = [], [], [], [], [], []
         for j, g in enumerate(groups):
-            scene = int(self.scene[g[0]])
-            rgb, mask, action, target = self._augmented(scene, self.action[g].copy(), rng, rotations, alignment)
+            scene, variant = int(self.scene[g[0]]), int(self.variant[g[0]])
+            rgb, mask, action, target = self._augmented(scene, variant, self.action[g].copy(), rng, rotations,
+                                                        alignment)
             rgbs.append(rgb)
             masks.append(mask)
             targets.append(target)
@@ -258,22 +339,41 @@ class TrainingData:
             "label": torch.from_numpy(np.concatenate(labels).astype(np.float32)),
             "image": image_idx,
         }
-        if self.target is not None:
+        if targets[0] is not None:
             out["target"] = torch.from_numpy(np.stack(targets))[image_idx]
         return out
 
     def batch(self, idx: np.ndarray, rng: np.random.Generator | None, score_scale: float,
               rotations: bool = True, alignment: bool = False) -> dict[str, torch.Tensor]:
-        parts = [self._augmented(int(self.scene[i]), self.action[i].copy(), rng, rotations, alignment) for i in idx]
+        parts = [self._augmented(int(self.scene[i]), int(self.variant[i]), self.action[i].copy(), rng, rotations,
+                                 alignment) for i in idx]
         out = {
             "rgb": torch.from_numpy(np.stack([p[0] for p in parts]).astype(np.float32)).permute(0, 3, 1, 2),
             "mask": torch.from_numpy(np.stack([p[1] for p in parts])),
             "action": torch.from_numpy(np.stack([p[2] for p in parts]).astype(np.float32)),
             "label": torch.from_numpy(self.label[idx] * score_scale),
         }
-        if self.target is not None:
+        if parts and parts[0][3] is not None:
             out["target"] = torch.from_numpy(np.stack([p[3] for p in parts]))
         return out
+
+
+def _after_masks(stores: Sequence[DataStore]) -> np.ndarray:
+    """(N, H, W) the mask after each sample's pull, in the order ``read_stores`` joins the samples; all False
+    for a store that did not keep them."""
+    parts = []
+    for store in stores:
+        if store.has_after_masks:
+            parts.append(store.read_after_masks())
+        else:
+            parts.append(np.zeros((store.n_samples, *store.image_shape), bool))
+    return np.concatenate(parts)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of each pair of masks (N, H, W)."""
+    union = (a | b).sum(axis=(1, 2))
+    return np.where(union > 0, (a & b).sum(axis=(1, 2)) / np.maximum(union, 1), 0.0)
 
 
 @dataclass(frozen=True)
@@ -289,7 +389,7 @@ class Ranking:
 def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batch: int = 32) -> Ranking:
     """Rank each state's labelled pulls by the network's score at their start pixels."""
     with torch.inference_mode():
-        scores = np.concatenate([predict_maps(net, data.rgb[scenes[i : i + batch]])["score"]
+        scores = np.concatenate([predict_maps(net, data.network_images(scenes[i : i + batch]))["score"]
                                  for i in range(0, len(scenes), batch)]) if len(scenes) else np.zeros((0, 1, 1))
     hits, regrets, chance = [], [], []
     h, w = scores.shape[1:] if len(scenes) else (1, 1)
@@ -371,6 +471,7 @@ def train(
     progress: Callable[[str], None] = print,
     init_from: Path | None = None,
     target_provider: TargetProvider | None = None,
+    target_bank: TargetBank | None = None,
 ) -> Path:
     """Train, checkpointing each epoch into ``out_dir``; returns the last checkpoint.
 
@@ -386,7 +487,7 @@ def train(
     store_paths = [Path(store_path)] if isinstance(store_path, (str, Path)) else [Path(p) for p in store_path]
     stores = [DataStore.open(path) for path in store_paths]
     h, w = stores[0].image_shape
-    data = TrainingData(stores, config, target_provider)
+    data = TrainingData(stores, config, target_provider, target_bank)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     last = out_dir / "last.pt"
@@ -412,6 +513,8 @@ def train(
         if backbone_weights is not None:
             keys = load_backbone_weights(net, backbone_weights)
             progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")
+        if config.conditioned and not net.config.target_input:
+            net = with_target_input(net)  # the target channel's weights start at zero
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     net.to(_device())
     if resume and last.exists() and "optimizer" in payload:
@@ -444,7 +547,8 @@ def train(
         row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0, "lr": lr,
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
         if len(rim_scenes):
-            row["val_edge_outwardness"] = edge_outwardness(predict_maps(net, data.rgb[rim_scenes]), data.mask[rim_scenes])
+            row["val_edge_outwardness"] = edge_outwardness(predict_maps(net, data.network_images(rim_scenes)),
+                                                           data.mask[rim_scenes])
         if len(rank_scenes):
             ranked = ranking(net, data, rank_scenes)
             row.update(val_rank_states=ranked.states, val_rank_within_001=ranked.within_001,
@@ -461,7 +565,7 @@ def train(
         save_checkpoint(last, net, extra, optimizer=optimizer)
         write_curves(out_dir, history)
         if len(map_scenes):
-            write_map_figure(net, data.rgb[map_scenes], data.mask[map_scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
+            write_map_figure(net, data.network_images(map_scenes), data.mask[map_scenes], out_dir / "val_maps.png", f"epoch {epoch + 1}")
         rim = f"  rim outwardness {row['val_edge_outwardness']:+.2f}" if "val_edge_outwardness" in row else ""
         if "val_rank_within_001" in row:
             rim += (f"  best-scored pull within 0.01 of the best on {row['val_rank_within_001']:.0%} of "

@@ -74,7 +74,9 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
     tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
     by = {(s.policy, s.category, s.difficulty): s for s in summaries}
     early, late = min(EARLY, config.max_actions), min(LATE, config.max_actions)
-    lines = [f"Alignment to the paper's target pose: IoU after {early} / {late} actions, mean ± s.e.", "",
+    random_targets = getattr(config, "targets", "paper") == "random"
+    goal = "a random target pose per scene (drawn from its seed)" if random_targets else "the paper's target pose"
+    lines = [f"Alignment to {goal}: IoU after {early} / {late} actions, mean ± s.e.", "",
              "| method | " + " | ".join(f"{c} {d}" for c, d in tasks) + " | final coverage | decision ms |",
              "|" + " --- |" * (len(tasks) + 3)]
     for policy in _ordered((), (s.policy for s in summaries)):
@@ -90,7 +92,7 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
         lines.append(f"| {policy} | " + " | ".join(cells) +
                      f" | {np.mean(coverage) if coverage else float('nan'):.3f} | "
                      f"{np.nanmean(times) if times else float('nan'):.1f} |")
-    for name, (early, at_36) in PAPER_ALIGNMENT.items():
+    for name, (early, at_36) in ({} if random_targets else PAPER_ALIGNMENT).items():
         text = f"{early:.3f} / {at_36:.3f}" if early is not None else f"— / {at_36:.3f}"
         lines.append(f"| {name} | " + " | ".join(text if c == "long_sleeve" else "—" for c, _ in tasks) + " | — | — |")
     initial = ", ".join(f"{c} {d} {np.mean([s.initial_iou for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"

@@ -31,7 +31,7 @@ from mock_hardware.scene import Appearance, SimCameraConfig
 from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, DataStore, SceneRecord
-from policies.targets import iou, target_mask
+from policies.targets import iou, random_fitting_pose, target_mask
 
 
 @dataclass(frozen=True)
@@ -175,6 +175,27 @@ def scene_targets(seeds: np.ndarray, categories: np.ndarray, shape: tuple[int, i
     out = np.zeros((len(seeds), h, w), bool)
     for i, (seed, category) in enumerate(zip(seeds, categories)):
         out[i] = target_mask(catalogue_outline(CATEGORIES[int(category)], seed=int(seed)), intr, camera.T_world_camera())
+    return out
+
+
+# Seeds the random target poses of training (scene seed, variant, this) apart from the evaluation's.
+TRAIN_TARGET_STREAM = 7331
+
+
+def scene_target_bank(seeds: np.ndarray, categories: np.ndarray, shape: tuple[int, int], variants: int) -> np.ndarray:
+    """(S, variants, H, W) target masks per scene: the paper's pose first, then random poses the garment fits
+    in view at (``policies/targets.random_fitting_pose``), each drawn from the scene's seed."""
+    h, w = shape
+    camera = SimCameraConfig()
+    intr = PolicyImageSpec(w, h).intrinsics(camera.intrinsics())
+    T = camera.T_world_camera()
+    out = np.zeros((len(seeds), variants, h, w), bool)
+    for i, (seed, category) in enumerate(zip(seeds, categories)):
+        outline = catalogue_outline(CATEGORIES[int(category)], seed=int(seed))
+        out[i, 0] = target_mask(outline, intr, T)
+        for v in range(1, variants):
+            rng = np.random.default_rng([int(seed), v, TRAIN_TARGET_STREAM])
+            out[i, v] = target_mask(outline, intr, T, random_fitting_pose(outline, intr, T, rng))
     return out
 
 

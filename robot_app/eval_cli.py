@@ -37,6 +37,7 @@ def eval_cmd(
         help="Results in OUT of a named policy made with other weights are moved to OUT/replaced/ and run again.")] = False,
     backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
     pull_length_scale: Annotated[float, typer.Option(help="Smoothing: the action field's and the heuristic's pull lengths times this (0.25-4).", min=0.25, max=4.0)] = 1.0,
+    targets: Annotated[str, typer.Option(help="--task align: paper (the paper's pose) or random (a pose per scene, drawn from its seed; the action field then needs a target-conditioned model, policies/checkpoints/action_field_align_any.pt by default).")] = "paper",
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
     from tqdm import tqdm
@@ -69,10 +70,20 @@ def eval_cmd(
         repeat_radius_px=repeat_radius_px,
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
-        backend=resolve_backend(backend), pull_length_scale=pull_length_scale,
+        backend=resolve_backend(backend), pull_length_scale=pull_length_scale, targets=targets,
     )
     if pull_length_scale != 1.0 and align:
         raise ConfigError("--pull-length-scale is for smoothing; alignment pulls are as long as the target asks")
+    if targets != "paper" and not align:
+        raise ConfigError("--targets is for alignment: add --task align")
+    if targets == "random":
+        from policies.checkpoint import takes_target
+
+        for name in learned(config.policies):
+            weights = checkpoint_path(name, config)
+            if weights is not None and weights.exists() and not takes_target(weights):
+                raise ConfigError(f"{name}'s checkpoint {weights} was trained for the paper's pose only; random "
+                                  "targets need a target-conditioned one (--checkpoint, docs/alignment.md)")
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
                     length_scale_for(name, pull_length_scale))

@@ -26,6 +26,9 @@ from policies.store import recorded_physics_version
 from policies.splits import EVAL_SEED_START, check_split
 
 RESULTS_NAME = "results.jsonl"
+TARGET_KINDS = ("paper", "random")
+# Seeds an evaluation scene's random target pose (scene seed, this); training's stream is another.
+EVAL_TARGET_STREAM = 4242
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,15 @@ class EvalConfig:
     task: str = "smooth"
     # Pull lengths of the action field and the heuristic times this (1: as they say).
     pull_length_scale: float = 1.0
+    # Alignment targets: "paper" (the paper's pose) or "random" (a pose drawn from each scene's seed that the
+    # garment fits in view at; the learned policy then needs a target-conditioned model).
+    targets: str = "paper"
+
+    def __post_init__(self) -> None:
+        if self.targets not in TARGET_KINDS:
+            from drivers.errors import ConfigError
+
+            raise ConfigError(f"unknown targets {self.targets!r}; choose {' or '.join(TARGET_KINDS)}")
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
@@ -81,9 +93,10 @@ _POLICIES: dict[tuple, object] = {}
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices",
-                 "physics_version", "backend", "task", "pull_length_scale")
+                 "physics_version", "backend", "task", "pull_length_scale", "targets")
 # What a folder written before a key existed was run with.
-_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "backend": "torch", "task": "smooth", "pull_length_scale": 1.0}
+_BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "backend": "torch", "task": "smooth", "pull_length_scale": 1.0,
+                   "targets": "paper"}
 
 
 def recorded_setting(before: dict, key: str, config: EvalConfig):
@@ -104,7 +117,8 @@ def checkpoint_path(name: str, config: EvalConfig) -> Path | None:
 
     kind = policy_kind(name)
     if kind.network == "action_field":
-        return Path(config.checkpoint) if config.checkpoint else task_checkpoint(name, config.task)
+        any_target = config.task == "align" and config.targets == "random"
+        return Path(config.checkpoint) if config.checkpoint else task_checkpoint(name, config.task, any_target)
     if kind.network == "spatial_action_map":
         return Path(config.sam_checkpoint) if config.sam_checkpoint else task_checkpoint(name, config.task)
     return None
@@ -223,7 +237,8 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     category, difficulty, seed = job
     cell = make_sim_cell(category, None, difficulty, seed, config.vertices)
     start = cell.snapshot()
-    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task)
+    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
+                          target_pose=scene_target_pose(cell, seed) if config.targets == "random" else None)
     if config.task == "align":
         stop = StopRule.for_alignment(config.max_actions, config.plateau_epsilon, config.plateau_actions)
     else:
@@ -246,6 +261,15 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
         rows.append({**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
                      "decision_ms": decision_ms, **({"ious": result.ious} if result.ious else {})})
     return rows
+
+
+def scene_target_pose(cell, seed: int):
+    """The random alignment target of evaluation scene ``seed``: a pose its garment fits in view at."""
+    from policies.targets import random_fitting_pose
+
+    camera = cell.camera
+    return random_fitting_pose(cell.outline, camera.intrinsics(), camera.T_world_camera(),
+                               np.random.default_rng([int(seed), EVAL_TARGET_STREAM]))
 
 
 def _worker(args) -> list[dict]:

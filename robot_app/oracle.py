@@ -244,17 +244,15 @@ class OracleRequest:
         from policies.action_field import ActionFieldPolicy
         from policies.align_heuristic import AlignHeuristicPolicy
         from policies.heuristic import HeuristicPolicy
-        from policies.registry import task_checkpoint
+        from policies.registry import make_policy, task_checkpoint
 
         weights = Path(self.checkpoint) if self.checkpoint else task_checkpoint("action_field", task)
         config = self.config
         field_policy = None
         if weights is not None and weights.exists():
-            field_policy = ActionFieldPolicy.from_checkpoint(weights)
-            if task == "align":
-                from policies.registry import for_alignment
-
-                field_policy = for_alignment(field_policy)
+            # The task's own pass: for alignment a fixed-target model runs one image (policies/registry.py).
+            field_policy = (make_policy("action_field", checkpoint=weights, task="align") if task == "align"
+                            else ActionFieldPolicy.from_checkpoint(weights))
         else:  # no network for the task: its share goes to the uniform candidates
             config = replace(config, from_action_field=0)
         arm = OracleArm(cell, **arm_options)

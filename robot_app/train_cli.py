@@ -37,10 +37,10 @@ def train_cmd(
                                      "label": label, "lambda_s": lambda_s, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction,
                                      "max_seeds": max_seeds})
-    from robot_app.datagen import scene_targets
+    from robot_app.datagen import scene_target_bank, scene_targets
 
     last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from,
-                 target_provider=scene_targets)
+                 target_provider=scene_targets, target_bank=scene_target_bank)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 
 

@@ -19,6 +19,28 @@ from robot_app.cli_options import (
 )
 
 
+def any_target_policy(policy: str, checkpoint: Path | None) -> tuple[str, Path | None]:
+    """The policy and weights that align to a pose or mask of the user's: a learned model must take its
+    target as an input (the shipped ``_align_any`` one unless --checkpoint names one); auto falls back to
+    the heuristic without one."""
+    from policies.checkpoint import takes_target
+    from policies.registry import learned, task_checkpoint
+
+    shipped = task_checkpoint("action_field", "align", any_target=True)
+    if policy == "auto":
+        if checkpoint is None and not shipped.exists():
+            return "heuristic", None
+        policy = "action_field"
+    if policy not in learned([policy]):
+        return policy, checkpoint
+    weights = checkpoint or task_checkpoint(policy, "align", any_target=True)
+    if weights is None or not Path(weights).exists() or not takes_target(Path(weights)):
+        raise ConfigError(f"{weights} is not an alignment model that takes its target (missing, or trained for the "
+                          "paper's target pose only); align to a pose of your own with a target-conditioned "
+                          "checkpoint (docs/alignment.md), --policy heuristic, or oracle on the simulated cell")
+    return policy, Path(weights)
+
+
 def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
@@ -92,13 +114,11 @@ def run_trial(
     config = TrialConfig(press_force_n, dry_run=dry_run, stop=stop, repeat_radius_px=repeat_radius_px,
                          repeat_min_gain=plateau_epsilon, reobserve_after_force_limit=reobserve_after_force_limit)
     own_target = task == "align" and (pose is not None or target_mask is not None)
-    if policy == "auto":
-        # The shipped alignment model knows the paper's pose only: a pose of the user's goes to the heuristic.
-        learned_ok = (checkpoint or task_checkpoint("action_field", task).exists()) and not own_target
+    if own_target:
+        policy, checkpoint = any_target_policy(policy, checkpoint)
+    elif policy == "auto":
+        learned_ok = checkpoint or task_checkpoint("action_field", task).exists()
         policy = "action_field" if learned_ok else "heuristic"
-    if own_target and policy in learned([policy]):
-        raise ConfigError(f"the {policy} alignment model was trained for the paper's target pose only; "
-                          "align to a pose of your own with --policy heuristic (or oracle on the simulated cell)")
     chosen = make_policy(policy, seed, checkpoint, backend, task, pull_length_scale)
     if real is None:
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
