@@ -1,9 +1,13 @@
 """How well a checkpoint's score ranks the labelled pulls of a store's held-out states.
 
     python bench/score_ranking.py --store data/long_sleeve_expert --checkpoint policies/checkpoints/action_field.pt
+    python bench/score_ranking.py --store data/long_sleeve_expert --store data/long_sleeve_align \
+        --config configs/align_any.toml --checkpoint policies/checkpoints/action_field_align_any.pt
 
 The share of held-out states whose best-scored labelled pull gains within 0.01 of the state's best, the mean
 regret, and the same share for a pull drawn at random (what training reports each epoch, here for any model).
+With an alignment config, the labels are IoU changes; a target-conditioned one also ranks towards each
+state's random targets (states whose store kept the masks after each pull).
 """
 
 from __future__ import annotations
@@ -16,7 +20,8 @@ import numpy as np
 
 from policies.checkpoint import load_checkpoint
 from policies.store import DataStore
-from policies.train import TrainConfig, TrainingData, ranking
+from policies.train import TrainingData, random_target_ranking, ranking
+from policies.train_config import load_train_config
 
 
 class HeuristicScore:
@@ -52,21 +57,31 @@ class HeuristicScore:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", type=Path, required=True)
+    parser.add_argument("--store", type=Path, action="append", required=True, help="repeat for several")
+    parser.add_argument("--config", type=Path, help="training config whose label, pruning and targets to use")
     parser.add_argument("--checkpoint", type=Path, help="an action-field checkpoint; omit for the heuristic's score")
     parser.add_argument("--split", choices=("val", "all"), default="val")
     args = parser.parse_args()
-    data = TrainingData(DataStore.open(args.store), TrainConfig())
+    from robot_app.datagen import scene_target_bank, scene_targets
+
+    config = load_train_config(args.config)
+    data = TrainingData([DataStore.open(p) for p in args.store], config, scene_targets, scene_target_bank)
     states = np.unique(data.raw_scene)
     if args.split == "val":
         states = states[np.isin(data.scene_seed[states], data.val_seeds)]
     net = load_checkpoint(args.checkpoint, kind="action_field")[0] if args.checkpoint else HeuristicScore()
     if isinstance(net, HeuristicScore):
         net.masks = data.mask[states]
+    stores = ", ".join(map(str, args.store))
+    held = "held-out " if args.split == "val" else ""
     r = ranking(net, data, states, batch=len(states))
-    print(f"{args.checkpoint or 'the heuristic'} on {r.states} {'held-out ' if args.split == 'val' else ''}states of {args.store}: "
+    print(f"{args.checkpoint or 'the heuristic'} on {r.states} {held}states of {stores} ({config.label}): "
           f"best-scored pull within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
           f"mean regret {r.regret:.4f}")
+    if data.bank is not None and data.bank.shape[1] > 1:
+        r = random_target_ranking(net, data, states)
+        print(f"  towards random targets, {r.states} (state, target) pairs: within 0.01 of the best on "
+              f"{r.within_001:.1%} (chance {r.chance_within_001:.1%}), mean regret {r.regret:.4f}")
 
 
 if __name__ == "__main__":

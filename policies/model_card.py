@@ -36,6 +36,10 @@ def _pruning_words(prune: dict) -> str:
     return f"{negatives}, {low}"
 
 
+def _rows_words(cfg: dict) -> str:
+    return "(pull, target) pairs" if cfg.get("conditioned") else "pulls"
+
+
 def _training_section(extra: dict, network: dict) -> list[str]:
     history = extra.get("history", [])
     data = extra.get("data", {})
@@ -46,8 +50,12 @@ def _training_section(extra: dict, network: dict) -> list[str]:
         "## Training",
         "",
         f"- data: `{data.get('store', '?')}`: {data.get('scenes', '?')} scenes, {data.get('samples', '?')} labelled pulls, "
-        f"{data.get('kept', '?')} after pruning ({_pruning_words(cfg.get('prune', {}))}), made with physics "
-        f"version {recorded_physics_version(data)}",
+        f"{data.get('kept', '?')} {_rows_words(cfg)} after pruning ({_pruning_words(cfg.get('prune', {}))}), made with "
+        f"physics version {recorded_physics_version(data)}",
+        *([f"- alignment to any target: the target mask is the fourth input channel; each scene whose store kept "
+           f"the masks after its pulls is trained towards the paper's pose and {cfg.get('target_variants', 1) - 1} "
+           "random poses it fits at (labels computed from those masks), the others towards the paper's pose"]
+          if cfg.get("conditioned") else []),
         f"- epochs: {extra.get('epoch', len(history))}; epoch wall time {seconds:.0f} s ({seconds / 60:.1f} min) in all; "
         f"{cfg.get('threads', '?')} CPU threads in the last session of the run",
         f"- last epoch: train loss {last.get('train_total', float('nan')):.4f}, "
@@ -66,13 +74,14 @@ def _training_section(extra: dict, network: dict) -> list[str]:
     return lines
 
 
-# The eval setting that names each kind's weights, and the file name it ships as.
-_EVAL_CHECKPOINT_KEY = {"action_field": ("checkpoint", "action_field.pt"),
-                        "spatial_action_map": ("sam_checkpoint", "spatial_action_map.pt")}
+# The eval setting that names each kind's weights.
+_EVAL_CHECKPOINT_KEY = {"action_field": "checkpoint", "spatial_action_map": "sam_checkpoint"}
 
 
-def _evaluation_section(eval_dirs: list[Path], kind: str = "action_field") -> list[str]:
-    key, shipped_name = _EVAL_CHECKPOINT_KEY[kind]
+def _evaluation_section(eval_dirs: list[Path], kind: str, shipped_name: str) -> list[str]:
+    """The evaluations' tables; ``shipped_name`` is the card's checkpoint file (an evaluation of another
+    file, the training checkpoint, is said to be one)."""
+    key = _EVAL_CHECKPOINT_KEY[kind]
     lines = ["## Evaluation", ""]
     for folder in eval_dirs:
         results = folder / "results.md"
@@ -105,7 +114,7 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
            "validation scenes):", "", *figure_lines, ""] if figure_lines else []),
-        *(_evaluation_section(eval_dirs, payload.get("kind", "action_field")) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
+        *(_evaluation_section(eval_dirs, payload.get("kind", "action_field"), checkpoint_name) if eval_dirs else ["## Evaluation", "", "Not evaluated at export.", ""]),
     ]
     path.write_text("\n".join(lines))
     return path

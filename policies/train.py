@@ -250,13 +250,18 @@ class TrainingData:
         kept towards each other target too: the IoU change computed from the masks before and after."""
         rows, variant, out = [np.arange(len(labels))], [np.zeros(len(labels), int)], [labels]
         kept = np.flatnonzero(after.any(axis=(1, 2)))
+        # Every pull's label towards each target before pruning (NaN without an after-mask): the ranking check.
+        self.raw_variant_labels = {0: labels}
         for v in range(1, self.bank.shape[1]):
+            raw = np.full(len(labels), np.nan, np.float32)
             for part in np.array_split(kept, max(1, len(kept) // 4096)):
                 target = self.bank[scene[part], v]
                 before = self.mask[scene[part]]
-                rows.append(part)
-                variant.append(np.full(len(part), v))
-                out.append((_iou(after[part], target) - _iou(before, target)).astype(np.float32))
+                raw[part] = _iou(after[part], target) - _iou(before, target)
+            self.raw_variant_labels[v] = raw
+            rows.append(kept)
+            variant.append(np.full(len(kept), v))
+            out.append(raw[kept])
         return np.concatenate(rows), np.concatenate(variant), np.concatenate(out)
 
     def _target(self, scene: int, variant: int) -> np.ndarray | None:
@@ -264,12 +269,14 @@ class TrainingData:
             return self.bank[scene, variant]
         return self.target[scene] if self.target is not None else None
 
-    def network_images(self, scenes: np.ndarray) -> np.ndarray:
-        """(N, H, W, C) uint8 network inputs of whole scenes: the image, and for a target-conditioned model the
-        paper's pose as the fourth channel (its stored labels are towards it)."""
+    def network_images(self, scenes: np.ndarray, variant: int = 0) -> np.ndarray:
+        """(N, H, W, C) uint8 network inputs of whole scenes: the image, and for a target-conditioned model
+        the scene's target ``variant`` (0: the paper's pose, which the stored labels are towards) as the
+        fourth channel."""
         if self.bank is None:
             return self.rgb[scenes]
-        return np.concatenate([self.rgb[scenes], (self.bank[scenes, 0] * 255).astype(np.uint8)[..., None]], axis=-1)
+        target = (self.bank[scenes, variant] * 255).astype(np.uint8)[..., None]
+        return np.concatenate([self.rgb[scenes], target], axis=-1)
 
     def groups(self, idx: np.ndarray) -> list[np.ndarray]:
         """``idx`` split into one array per (scene, target), in that order."""
@@ -386,10 +393,17 @@ class Ranking:
     chance_within_001: float  # the same share for a pull drawn at random from the state's
 
 
-def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batch: int = 32) -> Ranking:
-    """Rank each state's labelled pulls by the network's score at their start pixels."""
+def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batch: int = 32,
+            variant: int = 0) -> Ranking:
+    """Rank each state's labelled pulls by the network's score at their start pixels.
+
+    ``variant``: for a target-conditioned model, towards which of each scene's targets (0 the paper's pose,
+    the stored labels; others the labels computed from the after-masks, states that kept them only)."""
+    labels = data.raw_labels if variant == 0 else data.raw_variant_labels[variant]
+    if variant:
+        scenes = np.array([s for s in scenes if np.isfinite(labels[data.raw_scene == s]).all()], int)
     with torch.inference_mode():
-        scores = np.concatenate([predict_maps(net, data.network_images(scenes[i : i + batch]))["score"]
+        scores = np.concatenate([predict_maps(net, data.network_images(scenes[i : i + batch], variant))["score"]
                                  for i in range(0, len(scenes), batch)]) if len(scenes) else np.zeros((0, 1, 1))
     hits, regrets, chance = [], [], []
     h, w = scores.shape[1:] if len(scenes) else (1, 1)
@@ -397,7 +411,7 @@ def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batc
         rows = np.flatnonzero(data.raw_scene == scene)
         if len(rows) < 2:
             continue
-        gains = data.raw_labels[rows]
+        gains = labels[rows]
         x = np.clip(np.round(data.raw_action[rows, 0]).astype(int), 0, w - 1)
         y = np.clip(np.round(data.raw_action[rows, 1]).astype(int), 0, h - 1)
         chosen = gains[int(np.argmax(score[y, x]))]
@@ -407,6 +421,16 @@ def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batc
     n = len(hits)
     return Ranking(n, float(np.mean(hits)) if n else float("nan"), float(np.mean(regrets)) if n else float("nan"),
                    float(np.mean(chance)) if n else float("nan"))
+
+
+def random_target_ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray) -> Ranking:
+    """``ranking`` towards every random target of the scenes (a target-conditioned model), pooled."""
+    parts = [ranking(net, data, scenes, variant=v) for v in range(1, data.bank.shape[1])]
+    n = sum(p.states for p in parts)
+    if not n:
+        return Ranking(0, float("nan"), float("nan"), float("nan"))
+    mean = lambda key: float(sum(getattr(p, key) * p.states for p in parts if p.states) / n)  # noqa: E731
+    return Ranking(n, mean("within_001"), mean("regret"), mean("chance_within_001"))
 
 
 def epoch_lr(config: TrainConfig, epoch: int) -> float:
@@ -553,6 +577,10 @@ def train(
             ranked = ranking(net, data, rank_scenes)
             row.update(val_rank_states=ranked.states, val_rank_within_001=ranked.within_001,
                        val_rank_regret=ranked.regret, val_rank_chance=ranked.chance_within_001)
+            if data.bank is not None and data.bank.shape[1] > 1:
+                ranked = random_target_ranking(net, data, rank_scenes)
+                row.update(val_rank_random_states=ranked.states, val_rank_random_within_001=ranked.within_001,
+                           val_rank_random_chance=ranked.chance_within_001)
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
@@ -570,6 +598,9 @@ def train(
         if "val_rank_within_001" in row:
             rim += (f"  best-scored pull within 0.01 of the best on {row['val_rank_within_001']:.0%} of "
                     f"{row['val_rank_states']} states (chance {row['val_rank_chance']:.0%})")
+        if row.get("val_rank_random_states"):
+            rim += (f", towards random targets on {row['val_rank_random_within_001']:.0%} of "
+                    f"{row['val_rank_random_states']} (chance {row['val_rank_random_chance']:.0%})")
         progress(f"epoch {epoch + 1}/{config.epochs}  train {tr['total']:.5f}  val {va.get('total', float('nan')):.5f}{rim}  "
                  f"({row['seconds']:.0f} s)")
     progress(f"trained in {time.perf_counter() - t_start:.0f} s")

@@ -98,8 +98,8 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
     initial = ", ".join(f"{c} {d} {np.mean([s.initial_iou for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"
                         for c, d in tasks)
     lines += ["", f"Mean initial IoU: {initial}. IoU of the runner's segmented mask with the target mask in the "
-              "camera image; a trial that stopped early (IoU plateau) keeps its last IoU. The paper's rows are "
-              "its own simulator's (long sleeves)."]
+              "camera image; a trial that stopped early (IoU plateau) keeps its last IoU." +
+              ("" if random_targets else " The paper's rows are its own simulator's (long sleeves).")]
     return "\n".join(lines)
 
 

@@ -79,7 +79,7 @@ def run_trial(
         make_policy,
         sim_trial_runner,
     )
-    from policies.registry import check_task, learned, task_checkpoint
+    from policies.registry import check_task, task_checkpoint
     from policies.targets import TargetPose
     from trials.runner import TrialConfig
 

@@ -155,7 +155,11 @@ def test_a_conditioned_model_trains_from_a_fixed_target_one_and_aligns_to_the_ta
                  progress=lambda _: None, target_bank=_bank)
     assert takes_target(last) and not takes_target(SHIPPED_ALIGN)
     net, payload = load_checkpoint(last)
-    assert payload["extra"]["history"][0]["train_total"] > 0
+    row = payload["extra"]["history"][0]
+    assert row["train_total"] > 0
+    # The held-out scene's pulls ranked towards each of its two random targets too.
+    assert row["val_rank_states"] == 1 and row["val_rank_random_states"] == 2
+    assert 0.0 <= row["val_rank_random_within_001"] <= 1.0
     policy = ActionFieldPolicy(net, mirror_average=True)
     frame = Frame(np.full((480, 640, 3), 90, np.uint8), np.full((480, 640), 1.25, np.float32), INTR, 0.0)
     mask = np.zeros((480, 640), bool)
@@ -209,3 +213,22 @@ def test_random_target_evaluation_draws_a_fitting_pose_per_scene_and_needs_a_con
     fixed = cli("eval", "--task", "align", "--targets", "random", "--policies", "action_field", "--scenes", "1",
                 "--checkpoint", str(SHIPPED_ALIGN), "--out", str(tmp_path / "ev2"))
     assert fixed.returncode != 0 and "paper's pose only" in fixed.stderr
+
+
+def test_a_trial_to_a_users_pose_runs_the_shipped_target_conditioned_model(tmp_path):
+    from policies.checkpoint import takes_target
+    from policies.registry import task_checkpoint
+    from robot_app.trial_cli import any_target_policy
+    from trials.record import read_record
+
+    shipped = task_checkpoint("action_field", "align", any_target=True)
+    assert shipped.exists() and takes_target(shipped)
+    assert any_target_policy("auto", None) == ("action_field", shipped)
+    out = tmp_path / "trial"
+    run = cli("run-trial", "--task", "align", "--garment", "tshirt", "--difficulty", "easy", "--seed", "2",
+              "--target-pose", "0.05,-0.03,60", "--max-actions", "2", "--vertices", "150", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    assert "policy action_field" in run.stdout
+    record = read_record(out)
+    assert record.start["target"]["yaw_deg"] == 60.0 and not record.start["target"]["paper_pose"]
+    assert len(record.end["ious"]) >= 2
