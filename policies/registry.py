@@ -194,8 +194,10 @@ def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: st
         net, _ = load_checkpoint(weights, kind="action_field")
         # A fixed-target model runs one image, not the mirror average: a left-right mirror turns the target
         # (neck to the right) into another one, so the mirrored field would pull towards a target the trial
-        # does not have. A target-conditioned model sees the target mirrored with the image.
-        policy = ActionFieldPolicy(net, mirror_average=net.config.target_input, backend=backend, checkpoint=weights)
+        # does not have. A target-conditioned model sees the target mirrored with the image, so it averages
+        # unless the one-image pass is asked for by name.
+        mirror = net.config.target_input and name == "action_field"
+        policy = ActionFieldPolicy(net, mirror_average=mirror, backend=backend, checkpoint=weights)
         policy.name = name
         return policy
     return for_alignment(make_policy(name, seed, weights, backend))

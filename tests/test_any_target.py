@@ -188,6 +188,8 @@ def test_a_conditioned_model_is_refused_for_smoothing_and_a_fixed_one_for_a_user
         make_policy("action_field", checkpoint=conditioned)
     aligned = make_policy("action_field", checkpoint=conditioned, task="align")
     assert aligned.conditioned and aligned.mirror_average  # the target mirrors with the image
+    single = make_policy("action_field_single", checkpoint=conditioned, task="align")
+    assert single.conditioned and not single.mirror_average and single.name == "action_field_single"
     assert any_target_policy("auto", conditioned) == ("action_field", conditioned)
     assert any_target_policy("heuristic", None) == ("heuristic", None)
     with pytest.raises(ConfigError, match="paper's target pose only"):
