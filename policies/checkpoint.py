@@ -34,8 +34,8 @@ def save_checkpoint(path: Path, net, extra: dict | None = None, half: bool = Fal
     tmp.replace(path)  # never leave a half-written checkpoint under the real name
 
 
-def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
-    """The network (float32, eval mode) and the whole payload; ``kind`` refuses the other kind."""
+def read_payload(path: Path) -> dict:
+    """A checkpoint file's payload (weights, network config, provenance), checked to be robot-app's."""
     path = Path(path)
     if not path.exists():
         raise PolicyError(f"checkpoint {path} does not exist; train one with `robot-app train` or pass --checkpoint")
@@ -53,6 +53,12 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
             f"checkpoint {path} is not a robot-app action-field checkpoint of format {CHECKPOINT_FORMAT}; "
             "retrain it with this version"
         )
+    return payload
+
+
+def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
+    """The network (float32, eval mode) and the whole payload; ``kind`` refuses the other kind."""
+    payload = read_payload(path)
     found = payload.get("kind", "action_field")
     if kind is not None and found != kind:
         raise PolicyError(f"checkpoint {path} holds a {found} network, not a {kind} one; pass the right --checkpoint")
@@ -67,5 +73,5 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
 
 def takes_target(path: Path) -> bool:
     """Whether the checkpoint at ``path`` is an action field that takes its alignment target as an input."""
-    net, _ = load_checkpoint(path)
-    return bool(getattr(net.config, "target_input", False))
+    # The network's config says it; no need to build the network.
+    return bool(read_payload(path).get("network", {}).get("target_input", False))
