@@ -97,6 +97,17 @@ def _evaluation_section(eval_dirs: list[Path], kind: str, shipped_name: str) -> 
     return lines
 
 
+def _inference_line(train_config: dict) -> str:
+    """How the policy runs this action field: a fixed-target alignment model takes no mirror average,
+    since a left-right mirror turns its target into another one (policies/registry.py)."""
+    if train_config.get("label") == "iou_delta" and not train_config.get("conditioned"):
+        return ("Inference: for alignment to the paper's pose, policy `action_field` runs the one-image pass "
+                "(a left-right mirror of the image would mirror the target; docs/alignment.md).")
+    return ("Inference: policy `action_field` (the default of `run-trial` and `eval`) averages the field over "
+            "the image and its three mirror images, one batch of four; `action_field_single` is the plain "
+            "one-image pass (`policies/action_field.py` says why).")
+
+
 def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None,
                      figures: list[Path] | None = None) -> Path:
     extra = payload.get("extra", {})
@@ -107,9 +118,7 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         "",
         f"Kind: {payload.get('kind', 'action_field')}; exported from `{extra.get('exported_from', '?')}` as fp16.",
         "",
-        *(["Inference: policy `action_field` (the default of `run-trial` and `eval`) averages the field over "
-           "the image and its three mirror images, one batch of four; `action_field_single` is the plain "
-           "one-image pass (`policies/action_field.py` says why).", ""]
+        *([_inference_line(extra.get("train_config", {})), ""]
           if payload.get("kind", "action_field") == "action_field" else []),
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "

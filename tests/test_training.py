@@ -471,3 +471,15 @@ def test_a_data_fraction_keeps_whole_seeds_in_store_order():
         first_seeds(scene_seed, samples, 1.0, max_seeds=5)
     with pytest.raises(ConfigError, match="data_fraction"):
         TrainConfig(data_fraction=0.0)
+
+
+@pytest.mark.parametrize("train_config, mirror_average", [({"label": "coverage_delta"}, True),
+                                                           ({"label": "iou_delta"}, False),
+                                                           ({"label": "iou_delta", "conditioned": True}, True)])
+def test_the_model_card_names_the_inference_the_policy_runs(tmp_path, train_config, mirror_average):
+    from policies.model_card import write_model_card
+
+    payload = {"kind": "action_field", "extra": {"train_config": train_config}, "network": {}}
+    card = write_model_card(tmp_path / "card.md", "m.pt", payload).read_text()
+    assert ("three mirror images" in card) is mirror_average
+    assert ("runs the one-image pass" in card) is not mirror_average
