@@ -513,7 +513,11 @@ def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> No
     tasks = _ordered((), ((s.category, s.difficulty) for s in summaries))
     if not tasks:
         return
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False, sharey=True)
+    # Past four curves a legend inside the panel hides them: it goes under each panel instead.
+    most = max(sum((s.category, s.difficulty) == t and bool(s.curve) for s in summaries) for t in tasks)
+    below = 0.17 * most if most > 4 else 0.0
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks) + 1.0 * bool(below), 3.4 + below),
+                             squeeze=False, sharey=True)
     for ax, (c, d) in zip(axes[0], tasks):
         for s in summaries:
             if (s.category, s.difficulty) == (c, d) and s.curve:
@@ -521,10 +525,14 @@ def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> No
         ax.set_title(f"{title}{c}, {d}")
         ax.set_xlabel("actions")
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=7)  # in every panel: the scene counts differ from task to task
+        # In every panel: the scene counts differ from task to task.
+        if below:
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=7, frameon=False)
+        else:
+            ax.legend(loc="best", fontsize=7)
     axes[0][0].set_ylabel(ylabel)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
