@@ -192,6 +192,9 @@ class OraclePolicy:
     or, once given an alignment target, by the true IoU with it."""
 
     name = "oracle"
+    # Its candidates are ranked by what each did when tried: the trial runner does not reorder them by
+    # where unproductive pulls started (trials/runner.py), which would execute a pull known to be worse.
+    ranks_by_outcome = True
 
     def __init__(self, cell: SimCell, arm: OracleArm, mapper: TableMapper, proposer: Proposer,
                  press_force_n: float, true_mask: Callable[[], np.ndarray] | None = None) -> None:

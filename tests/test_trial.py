@@ -131,6 +131,24 @@ def test_a_pull_that_gained_nothing_is_tried_again_only_when_nothing_else_is_lef
     assert [s["action"]["x_px"] for s in steps[1:]] == [steps[1]["action"]["x_px"]] * 3
 
 
+class _TriedTwoPulls(_TwoPulls):
+    """The same two pulls, ranked as the oracle ranks: by what each did when tried."""
+
+    name = "tried_two_pulls"
+    ranks_by_outcome = True
+
+
+def test_a_policy_that_ranks_by_tried_outcomes_keeps_its_order_under_the_repeat_rule(tmp_path):
+    # The oracle's best is the best it measured: moving it last would execute a pull it knows is worse.
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
+    stop = StopRule(max_actions=3, plateau_actions=0)
+    runner = sim_trial_runner(setup, _TriedTwoPulls(), tmp_path / "t", TrialConfig(dry_run=True, stop=stop))
+    runner.run()
+    steps = read_record(tmp_path / "t").steps
+    assert [s["action"]["x_px"] for s in steps[1:]] == [steps[1]["action"]["x_px"]] * 3
+    assert '"repeat"' not in (tmp_path / "t" / "trial.jsonl").read_text()
+
+
 def test_actions_outside_the_workspace_are_refused_and_logged(tmp_path):
     setup = SimTrialSetup(garment="towel", difficulty="easy", seed=2)
     runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "t", TrialConfig(stop=StopRule(max_actions=3, plateau_actions=0)))

@@ -119,7 +119,8 @@ class TrialRunner:
         """The policy's candidates, those repeating a pull that gained nothing moved last."""
         candidates = list(decision.candidates or [decision.action])
         r = self.config.repeat_radius_px
-        if r <= 0 or not self._unproductive:
+        # A policy that ranks by the outcome it tried (the oracle) would be made to take a worse pull.
+        if r <= 0 or not self._unproductive or getattr(self.policy, "ranks_by_outcome", False):
             return candidates
 
         def repeats(a: PullAction) -> bool:
