@@ -284,7 +284,29 @@ def test_learned_alignment_policies_take_the_one_image_pass():
     assert policy.name == "action_field" and policy.mirror_average is False and hasattr(policy, "set_target")
     assert make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt").mirror_average
     with pytest.raises(ConfigError, match="no alignment checkpoint"):
-        make_policy("spatial_action_map", task="align")
+        make_policy("spatial_action_map", checkpoint=ROOT / "policies/checkpoints/no_such_align.pt", task="align")
+
+
+def test_the_spatial_action_map_trains_on_the_iou_change_and_aligns_with_the_shipped_baseline(tmp_path):
+    from policies.checkpoint import load_checkpoint
+    from policies.registry import make_policy, task_checkpoint
+    from policies.train import TrainConfig, train
+
+    config = TrainConfig(model="spatial_action_map", epochs=1, batch_size=4, threads=1, label="iou_delta",
+                         rotations=False, group_by_scene=False, val_fraction=0.3)
+    assert config.alignment  # the IoU label keeps only the mirror that keeps the target
+    last = train(_tiny_alignment_store(tmp_path / "store"), tmp_path / "run", config, progress=lambda _: None)
+    net, payload = load_checkpoint(last)
+    assert payload["extra"]["history"][0]["train_L_a"] > 0
+    assert payload["extra"]["train_config"]["label"] == "iou_delta"
+    shipped = task_checkpoint("spatial_action_map", "align")
+    assert shipped.name == "spatial_action_map_align.pt" and shipped.exists()
+    policy = make_policy("spatial_action_map", task="align", backend="torch")
+    assert policy.name == "spatial_action_map" and hasattr(policy, "set_target")
+    mask = np.zeros((480, 640), bool)
+    mask[200:300, 250:400] = True
+    decision = policy.act(_frame(), mask)
+    assert mask[int(decision.action.y_px), int(decision.action.x_px)]
 
 
 def test_the_ablation_reuses_a_whole_evaluation_whose_model_is_gone_and_only_that(tmp_path):
