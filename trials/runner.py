@@ -116,7 +116,8 @@ class TrialRunner:
         self._record.write("refusal", step=step, text=text)
 
     def _ranked(self, decision: PolicyDecision, step: int) -> list[PullAction]:
-        """The policy's candidates, those repeating a pull that gained nothing moved last."""
+        """The policy's candidates, those repeating a pull that gained nothing moved last (unless the policy
+        ranks them by what each did when tried, as the oracle does)."""
         candidates = list(decision.candidates or [decision.action])
         r = self.config.repeat_radius_px
         # A policy that ranks by the outcome it tried (the oracle) would be made to take a worse pull.
