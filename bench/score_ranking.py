@@ -78,7 +78,7 @@ def main() -> None:
     print(f"{args.checkpoint or 'the heuristic'} on {r.states} {held}states of {stores} ({config.label}): "
           f"best-scored pull within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
           f"mean regret {r.regret:.4f}")
-    if data.bank is not None and data.bank.shape[1] > 1:
+    if data.random_target_variants:
         r = random_target_ranking(net, data, states)
         print(f"  towards random targets, {r.states} (state, target) pairs: within 0.01 of the best on "
               f"{r.within_001:.1%} (chance {r.chance_within_001:.1%}), mean regret {r.regret:.4f}")

@@ -264,6 +264,11 @@ class TrainingData:
             out.append(raw[kept])
         return np.concatenate(rows), np.concatenate(variant), np.concatenate(out)
 
+    @property
+    def random_target_variants(self) -> range:
+        """The bank's random targets of each scene (1..); empty without a target-conditioned bank."""
+        return range(1, self.bank.shape[1]) if self.bank is not None else range(0)
+
     def _target(self, scene: int, variant: int) -> np.ndarray | None:
         if self.bank is not None:
             return self.bank[scene, variant]
@@ -425,7 +430,7 @@ def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batc
 
 def random_target_ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray) -> Ranking:
     """``ranking`` towards every random target of the scenes (a target-conditioned model), pooled."""
-    parts = [ranking(net, data, scenes, variant=v) for v in range(1, data.bank.shape[1])]
+    parts = [ranking(net, data, scenes, variant=v) for v in data.random_target_variants]
     n = sum(p.states for p in parts)
     if not n:
         return Ranking(0, float("nan"), float("nan"), float("nan"))
@@ -577,7 +582,7 @@ def train(
             ranked = ranking(net, data, rank_scenes)
             row.update(val_rank_states=ranked.states, val_rank_within_001=ranked.within_001,
                        val_rank_regret=ranked.regret, val_rank_chance=ranked.chance_within_001)
-            if data.bank is not None and data.bank.shape[1] > 1:
+            if data.random_target_variants:
                 ranked = random_target_ranking(net, data, rank_scenes)
                 row.update(val_rank_random_states=ranked.states, val_rank_random_within_001=ranked.within_001,
                            val_rank_random_chance=ranked.chance_within_001)
