@@ -1,8 +1,8 @@
 """The oracle: a planner with the simulator's privileged access.
 
 At each step it tries K candidate pulls, each from the same snapshot of the
-simulated cell, measures the true coverage each one reaches, and executes
-the best. Its candidates are the top pulls of the action field and of the
+simulated cell, measures the true coverage each one reaches in the camera's
+view (what a trial is scored by), and executes the best. Its candidates are the top pulls of the action field and of the
 heuristic plus uniform random ones, so it is at least as good as either on
 the state it sees (an upper bound for a one-step-greedy learned policy).
 Every tried pull is an outcome with its coverage change: the expert data
@@ -187,9 +187,21 @@ def _same_command(a: PullCommand, b: PullCommand) -> bool:
             and abs(a.distance_m - b.distance_m) < 1e-9 and a.press_force_n == b.press_force_n)
 
 
+def in_view_coverage(cell: SimCell, true_mask: Callable[[], np.ndarray]) -> Objective:
+    """The garment's true area in the camera's view over its flat area, from the simulator's own mask.
+
+    A trial scores coverage from the camera, so cloth slid out of view does not count; the cell's projected
+    area (``SimCell.coverage``) counts it, and an oracle ranked by that pushes garments over the view's edge.
+    """
+    from trials.coverage import flat_area_px, mask_coverage_px
+
+    flat_px = flat_area_px(cell.flat_area_m2, cell.camera.intrinsics(), cell.camera.height_m)
+    return lambda: mask_coverage_px(true_mask(), flat_px)
+
+
 class OraclePolicy:
-    """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches,
-    or, once given an alignment target, by the true IoU with it."""
+    """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches in the
+    camera's view, or, once given an alignment target, by the true IoU with it."""
 
     name = "oracle"
     # Its candidates are ranked by what each did when tried: the trial runner does not reorder them by
@@ -197,18 +209,16 @@ class OraclePolicy:
     ranks_by_outcome = True
 
     def __init__(self, cell: SimCell, arm: OracleArm, mapper: TableMapper, proposer: Proposer,
-                 press_force_n: float, true_mask: Callable[[], np.ndarray] | None = None) -> None:
+                 press_force_n: float, true_mask: Callable[[], np.ndarray]) -> None:
         self.arm, self.proposer = arm, proposer
-        self.trier = PullTrier(cell, arm, mapper, press_force_n)
-        self.true_mask = true_mask  # the simulator's garment mask in camera pixels, for alignment
+        self.trier = PullTrier(cell, arm, mapper, press_force_n, in_view_coverage(cell, true_mask))
+        self.true_mask = true_mask  # the simulator's garment mask in camera pixels
         self.last_outcomes: list[Outcome] = []
 
     def set_target(self, target_mask: np.ndarray) -> None:
         """Rank by the true IoU with ``target_mask``; the proposers align too."""
         from policies.targets import iou
 
-        if self.true_mask is None:
-            raise PolicyError("this oracle was bound without the camera's true mask; it cannot measure IoU")
         true_mask = self.true_mask
         self.trier.objective = lambda: iou(true_mask(), target_mask)
         self.proposer.set_target(target_mask)
@@ -240,10 +250,11 @@ class OracleRequest:
         refuse_on_real_cell()
         raise AssertionError  # unreachable
 
-    def bind(self, cell: SimCell, mapper: TableMapper, press_force_n: float, task: str = "smooth",
-             true_mask: Callable[[], np.ndarray] | None = None, **arm_options) -> tuple["OraclePolicy", OracleArm]:
-        """The oracle and the arm it executes with, on ``cell``; for alignment (``task="align"``) its
-        proposers are the alignment ones and ``true_mask`` gives the simulator's mask to measure IoU."""
+    def bind(self, cell: SimCell, mapper: TableMapper, press_force_n: float, true_mask: Callable[[], np.ndarray],
+             task: str = "smooth", **arm_options) -> tuple["OraclePolicy", OracleArm]:
+        """The oracle and the arm it executes with, on ``cell``; ``true_mask`` gives the simulator's garment
+        mask in camera pixels, which its tries are measured by. For alignment (``task="align"``) its proposers
+        are the alignment ones."""
         from policies.action_field import ActionFieldPolicy
         from policies.align_heuristic import AlignHeuristicPolicy
         from policies.heuristic import HeuristicPolicy

@@ -27,20 +27,33 @@ def test_the_oracle_executes_the_best_pull_it_tried_and_that_pull_is_what_the_ph
     cell = make_sim_cell("tshirt", None, "hard", 4)
     camera = MockCamera(cell)
     mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
-    oracle, arm = OracleRequest(SMALL, checkpoint="/nonexistent.pt").bind(cell, mapper, 3.0)
+    oracle, arm = OracleRequest(SMALL, checkpoint="/nonexistent.pt").bind(cell, mapper, 3.0, camera.ground_truth_mask)
     start, coverage_before = cell.snapshot(), cell.coverage()
     decision = oracle.act(camera.capture(), camera.ground_truth_mask(), k=3)
-    gains = [o.coverage_delta for o in oracle.last_outcomes]
-    assert len(gains) >= 2 and gains == sorted(gains, reverse=True)
+    gains = [o.gain for o in oracle.last_outcomes]
+    assert len(gains) >= 2 and gains == sorted(gains, reverse=True) and decision.action.score == gains[0]
     # Every try was put back (to 1e-3: after a step MuJoCo's body positions lag its joint positions by one step).
     assert cell.coverage() == pytest.approx(coverage_before, abs=1e-3)
     arm.pull(mapper.to_command(decision.action, 3.0))  # executed by restoring the tried outcome
     cached = cell.coverage()
-    assert cached - coverage_before == pytest.approx(gains[0], abs=1e-3)
+    assert cached - coverage_before == pytest.approx(oracle.last_outcomes[0].coverage_delta, abs=1e-3)
     # The same pull run in the physics from the same state reaches the same coverage: deterministic.
     cell.restore(start)
     MockArm(cell).pull(mapper.to_command(decision.action, 3.0))
     assert cell.coverage() == pytest.approx(cached, abs=1e-3)
+
+
+def test_the_oracle_ranks_tries_by_the_coverage_in_the_cameras_view():
+    # A trial is scored from the camera: cloth slid off the view's edge must not count for the oracle either.
+    cell = make_sim_cell("tshirt", None, "flat", 3, 200)
+    camera = MockCamera(cell)
+    mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    oracle, _ = OracleRequest(SMALL, checkpoint="/nonexistent.pt").bind(cell, mapper, 3.0, camera.ground_truth_mask)
+    in_view = oracle.trier.objective
+    assert in_view() == pytest.approx(cell.coverage(), abs=0.03)  # flat, whole and centred: the two agree
+    cell.place_garment(np.array([cell.camera.view_extent_m[0] / 2, 0.0]), 0.0)  # centre on the view's right edge
+    assert cell.coverage() == pytest.approx(1.0, abs=0.03)
+    assert 0.3 < in_view() < 0.7
 
 
 def test_an_oracle_trial_gains_at_every_step_it_takes(tmp_path):
