@@ -38,6 +38,11 @@ class StackConfig:
     rotations: int = 16  # over 360 degrees
     scales: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5, 3.0)
     base_distance_px: float = 10.0  # at the 128 px width: 10 cm on the table
+    # The copy of scale s shows the image shrunk by s: a pull of base_distance_px along the copy's +x is one of
+    # base_distance_px * s in the image, and the whole garment stays in every copy. Checkpoints made before
+    # Dec 17 magnified the image by s instead (zoom_out false): a copy of scale 2 or more cut off a garment's
+    # edge, where pulls start, and 35 % of the expert store's pulls fell outside their copy.
+    zoom_out: bool = True
 
     @classmethod
     def cloth_funnels(cls) -> "StackConfig":
@@ -55,6 +60,10 @@ class StackConfig:
     def size(self) -> int:
         return self.rotations * len(self.scales)
 
+    def span(self, k: int) -> float:
+        """Image pixels that one pixel of a copy of scale index ``k`` spans."""
+        return self.scales[k] if self.zoom_out else 1.0 / self.scales[k]
+
     def nearest(self, theta_rad: float, distance_px: float) -> tuple[int, int]:
         """The copy (rotation index, scale index) a labelled pull belongs to."""
         r = int(round((theta_rad % (2 * np.pi)) / (2 * np.pi / self.rotations))) % self.rotations
@@ -62,10 +71,11 @@ class StackConfig:
         return r, s
 
 
-def _pixel_affine(angle: float, scale: float) -> np.ndarray:
-    """M: offsets from the centre in a copy -> offsets in the image. Copy +x is image direction ``angle``."""
+def _pixel_affine(angle: float, span: float) -> np.ndarray:
+    """M: offsets from the centre in a copy -> offsets in the image. Copy +x is image direction ``angle``;
+    one copy pixel spans ``span`` image pixels (``StackConfig.span``)."""
     c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s], [s, c]]) / scale
+    return np.array([[c, -s], [s, c]]) * span
 
 
 def stack_grid(config: StackConfig, width: int, height: int, pairs: list[tuple[int, int]] | None = None) -> torch.Tensor:
@@ -74,7 +84,7 @@ def stack_grid(config: StackConfig, width: int, height: int, pairs: list[tuple[i
     N = np.diag([2.0 / width, 2.0 / height])
     thetas = []
     for r, k in pairs:
-        M = _pixel_affine(float(config.angles_rad[r]), config.scales[k])
+        M = _pixel_affine(float(config.angles_rad[r]), config.span(k))
         A = N @ M @ np.linalg.inv(N)
         thetas.append(np.hstack([A, np.zeros((2, 1))]))
     return torch.tensor(np.array(thetas), dtype=torch.float32)
@@ -86,15 +96,15 @@ def transform_stack(images: torch.Tensor, thetas: torch.Tensor, mode: str = "bil
     return F.grid_sample(images, grid, mode=mode, padding_mode="zeros", align_corners=False)
 
 
-def copy_to_image_px(u: float, v: float, angle: float, scale: float, width: int, height: int) -> tuple[float, float]:
+def copy_to_image_px(u: float, v: float, angle: float, span: float, width: int, height: int) -> tuple[float, float]:
     cx, cy = (width - 1) / 2, (height - 1) / 2
-    dx, dy = _pixel_affine(angle, scale) @ np.array([u - cx, v - cy])
+    dx, dy = _pixel_affine(angle, span) @ np.array([u - cx, v - cy])
     return cx + dx, cy + dy
 
 
-def image_to_copy_px(x: float, y: float, angle: float, scale: float, width: int, height: int) -> tuple[float, float]:
+def image_to_copy_px(x: float, y: float, angle: float, span: float, width: int, height: int) -> tuple[float, float]:
     cx, cy = (width - 1) / 2, (height - 1) / 2
-    du, dv = np.linalg.inv(_pixel_affine(angle, scale)) @ np.array([x - cx, y - cy])
+    du, dv = np.linalg.inv(_pixel_affine(angle, span)) @ np.array([x - cx, y - cy])
     return cx + du, cy + dv
 
 
@@ -119,21 +129,28 @@ class SpatialActionMapNet(nn.Module):
 
 def spatial_action_map_loss(net: SpatialActionMapNet, rgb: torch.Tensor, mask: torch.Tensor, action: torch.Tensor,
                             label: torch.Tensor, config: StackConfig, lambda_b: float = 0.001) -> dict[str, torch.Tensor]:
-    """Each sample through the copy of its own pull: value at the pull's pixel -> label, background -> -1."""
+    """Each sample through the copy of its own pull: value at the pull's pixel -> label, background -> -1.
+
+    A pull whose start lies outside its copy (a turned copy's corners) trains only the background term: its
+    label belongs to no pixel the network sees there.
+    """
     H, W = mask.shape[-2:]
     pairs = [config.nearest(float(a[2]), float(a[3])) for a in action]
     thetas = stack_grid(config, W, H, pairs).to(rgb.device)
     copies = transform_stack(rgb.float(), thetas)
     copy_mask = transform_stack(mask[:, None].float(), thetas, mode="nearest")[:, 0] > 0.5
     values = net(copies)
-    px = []
+    rows, cols, inside = [], [], []
     for a, (r, k) in zip(action, pairs):
-        u, v = image_to_copy_px(float(a[0]), float(a[1]), float(config.angles_rad[r]), config.scales[k], W, H)
-        px.append((min(max(int(round(v)), 0), H - 1), min(max(int(round(u)), 0), W - 1)))
-    rows = torch.tensor([p[0] for p in px], device=values.device)
-    cols = torch.tensor([p[1] for p in px], device=values.device)
-    at_action = values[torch.arange(len(px), device=values.device), rows, cols]
-    l_a = F.smooth_l1_loss(at_action, label)
+        u, v = image_to_copy_px(float(a[0]), float(a[1]), float(config.angles_rad[r]), config.span(k), W, H)
+        row, col = int(round(v)), int(round(u))
+        inside.append(0 <= row < H and 0 <= col < W)
+        rows.append(min(max(row, 0), H - 1))
+        cols.append(min(max(col, 0), W - 1))
+    seen = torch.tensor(inside, device=values.device)
+    at_action = values[torch.arange(len(rows), device=values.device), torch.tensor(rows, device=values.device),
+                       torch.tensor(cols, device=values.device)]
+    l_a = F.smooth_l1_loss(at_action[seen], label[seen]) if seen.any() else values.sum() * 0
     background = ~copy_mask
     l_b = F.smooth_l1_loss(values[background], torch.full_like(values[background], -1.0)) if background.any() else values.sum() * 0
     return {"L_a": l_a, "L_b": l_b, "total": l_a + lambda_b * l_b}
@@ -184,7 +201,7 @@ class SpatialActionMapPolicy:
             r, s = divmod(int(i), n_scales)
             (row, col), = top_k_in_mask(values[i], copy_masks[i].numpy(), 1)
             angle, scale = float(self.stack.angles_rad[r]), self.stack.scales[s]
-            x, y = copy_to_image_px(col, row, angle, scale, self.spec.width, self.spec.height)
+            x, y = copy_to_image_px(col, row, angle, self.stack.span(s), self.spec.width, self.spec.height)
             theta = math.atan2(math.sin(angle), math.cos(angle))
             d = self.stack.base_distance_px * scale * math.hypot(sx * math.cos(theta), sy * math.sin(theta))
             candidates.append(PullAction((x + 0.5) * sx - 0.5, (y + 0.5) * sy - 0.5, theta, d, float(best[i])))
@@ -198,5 +215,7 @@ def load_sam_checkpoint(path: Path, backend: str = "torch") -> SpatialActionMapP
 
     net, payload = load_checkpoint(path, kind="spatial_action_map")
     stack = payload["extra"].get("stack", {})
-    config = StackConfig(stack["rotations"], tuple(stack["scales"]), stack["base_distance_px"]) if stack else StackConfig()
+    # A checkpoint that does not say how its copies were scaled predates zoom_out (StackConfig).
+    config = (StackConfig(stack["rotations"], tuple(stack["scales"]), stack["base_distance_px"],
+                          stack.get("zoom_out", False)) if stack else StackConfig(zoom_out=False))
     return SpatialActionMapPolicy(net, config, backend=backend, checkpoint=path)

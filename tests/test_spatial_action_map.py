@@ -28,25 +28,53 @@ def test_presets_match_the_peers():
     assert flingbot.size == 12 * 8 and flingbot.scales[0] == 1.0 and flingbot.scales[-1] == pytest.approx(2.75)
 
 
-def test_a_pixel_lands_where_the_copy_transform_says_and_copy_x_is_the_pull_direction():
-    config = StackConfig(rotations=8, scales=(1.0, 2.0))
+@pytest.mark.parametrize("zoom_out", [True, False])
+def test_a_pixel_lands_where_the_copy_transform_says_and_copy_x_is_the_pull_direction(zoom_out):
+    config = StackConfig(rotations=8, scales=(1.0, 2.0), zoom_out=zoom_out)
     image = torch.zeros(1, 1, H, W)
     x, y = 70, 52
     image[0, 0, y, x] = 1.0
     pairs = [(r, s) for r in range(8) for s in range(2)]
     copies = transform_stack(image.expand(len(pairs), -1, -1, -1), stack_grid(config, W, H, pairs))
     for i, (r, s) in enumerate(pairs):
-        angle, scale = float(config.angles_rad[r]), config.scales[s]
-        u, v = image_to_copy_px(x, y, angle, scale, W, H)
+        angle, span = float(config.angles_rad[r]), config.span(s)
+        u, v = image_to_copy_px(x, y, angle, span, W, H)
         row, col = divmod(int(torch.argmax(copies[i, 0])), W)
         assert abs(col - u) <= 1.0 and abs(row - v) <= 1.0, (r, s)
-        assert copy_to_image_px(u, v, angle, scale, W, H) == pytest.approx((x, y))
-    # A step of d along the copy's +x is a step of d / scale along the image direction `angle`.
-    angle, scale = float(config.angles_rad[3]), 2.0
-    u, v = image_to_copy_px(x, y, angle, scale, W, H)
-    x2, y2 = copy_to_image_px(u + 10, v, angle, scale, W, H)
+        assert copy_to_image_px(u, v, angle, span, W, H) == pytest.approx((x, y))
+    # A step of d along the copy's +x is a step of d * scale (zoomed out; d / scale magnified) along `angle`.
+    angle = float(config.angles_rad[3])
+    u, v = image_to_copy_px(x, y, angle, config.span(1), W, H)
+    x2, y2 = copy_to_image_px(u + 10, v, angle, config.span(1), W, H)
     assert math.atan2(y2 - y, x2 - x) == pytest.approx(math.atan2(math.sin(angle), math.cos(angle)))
-    assert math.hypot(x2 - x, y2 - y) == pytest.approx(10 / scale)
+    assert math.hypot(x2 - x, y2 - y) == pytest.approx(10 * 2.0 if zoom_out else 10 / 2.0)
+
+
+def test_every_copy_of_the_stack_shows_the_middle_of_the_image_where_the_garment_lies():
+    # A pull's start must be a pixel of its copy: the magnified copies of the old stack cut a garment's edge off.
+    ring = [(W / 2 - 0.5 + 47 * math.cos(a), H / 2 - 0.5 + 47 * math.sin(a)) for a in np.linspace(0, 2 * np.pi, 24)]
+
+    def inside(config: StackConfig, r: int, k: int, x: float, y: float) -> bool:
+        u, v = image_to_copy_px(x, y, float(config.angles_rad[r]), config.span(k), W, H)
+        return -0.5 <= u < W - 0.5 and -0.5 <= v < H - 0.5
+
+    stack = StackConfig()
+    assert all(inside(stack, r, k, x, y) for r in range(stack.rotations) for k in range(len(stack.scales))
+               for x, y in ring)
+    magnified = StackConfig(zoom_out=False)
+    assert not inside(magnified, 0, 2, W / 2 + 40, H / 2)  # scale 2: 40 px right of the middle is off the copy
+
+
+def test_a_checkpoint_that_does_not_name_its_zoom_is_read_with_the_magnified_stack_it_was_trained_on(tmp_path):
+    from policies.checkpoint import save_checkpoint
+    from policies.spatial_action_map import load_sam_checkpoint
+
+    net = SpatialActionMapNet(NetworkConfig())
+    legacy = {"rotations": 16, "scales": [1.0, 1.5, 2.0, 2.5, 3.0], "base_distance_px": 10.0}
+    save_checkpoint(tmp_path / "old.pt", net, extra={"stack": legacy})
+    assert load_sam_checkpoint(tmp_path / "old.pt").stack.zoom_out is False
+    save_checkpoint(tmp_path / "new.pt", net, extra={"stack": {**legacy, "zoom_out": True}})
+    assert load_sam_checkpoint(tmp_path / "new.pt").stack.zoom_out is True
 
 
 def test_labelled_pulls_map_to_their_nearest_copy():
