@@ -2,9 +2,10 @@
 
 At each step it tries K candidate pulls, each from the same snapshot of the
 simulated cell, measures the true coverage each one reaches in the camera's
-view (what a trial is scored by), and executes the best. Its candidates are the top pulls of the action field and of the
-heuristic plus uniform random ones, so it is at least as good as either on
-the state it sees (an upper bound for a one-step-greedy learned policy).
+view (what a trial is scored by), and executes the best. Its candidates are
+the top pulls of the action field and of the heuristic plus uniform random
+ones, so it is at least as good as either on the state it sees (an upper
+bound for a one-step-greedy learned policy).
 Every tried pull is an outcome with its coverage change: the expert data
 generator labels them at no extra cost (``robot_app/expert_data.py``).
 
