@@ -123,3 +123,18 @@ def test_the_loss_trains_the_value_at_the_pull_and_the_background():
     terms["total"].backward()
     assert terms["L_a"] > 0 and terms["L_b"] > 0
     assert all(p.grad is not None for p in net.value.parameters())
+
+
+def test_a_pull_that_starts_outside_its_copy_does_not_train_the_value_of_a_border_pixel():
+    torch.manual_seed(0)
+    net = SpatialActionMapNet(NetworkConfig())
+    rgb = torch.rand(2, 3, H, W) * 255
+    mask = torch.ones(2, H, W, dtype=torch.bool)
+    # The image's corner seen by the copy turned 45 degrees at scale 1 lies outside that copy.
+    action = torch.tensor([[60.0, 50.0, 0.0, 20.0], [1.0, 1.0, math.pi / 4, 10.0]])
+    u, v = image_to_copy_px(1.0, 1.0, math.pi / 4, StackConfig().span(0), W, H)
+    assert not (0 <= round(u) < W and 0 <= round(v) < H)
+    with torch.no_grad():
+        first = spatial_action_map_loss(net, rgb, mask, action, torch.tensor([0.3, 0.1]), StackConfig())["L_a"]
+        other = spatial_action_map_loss(net, rgb, mask, action, torch.tensor([0.3, 5.0]), StackConfig())["L_a"]
+    assert first == pytest.approx(float(other))
