@@ -116,11 +116,10 @@ class TrialRunner:
         self._record.write("refusal", step=step, text=text)
 
     def _ranked(self, decision: PolicyDecision, step: int) -> list[PullAction]:
-        """The policy's candidates, those repeating a pull that gained nothing moved last (unless the policy
-        ranks them by what each did when tried, as the oracle does)."""
+        """The policy's candidates, those repeating a pull that gained nothing moved last, unless the policy
+        ranks them by what each did when tried (the oracle): moving its best would execute a worse pull."""
         candidates = list(decision.candidates or [decision.action])
         r = self.config.repeat_radius_px
-        # A policy that ranks by the outcome it tried (the oracle) would be made to take a worse pull.
         if r <= 0 or not self._unproductive or getattr(self.policy, "ranks_by_outcome", False):
             return candidates
 
