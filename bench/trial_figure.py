@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--garment", default="long_sleeve")
     parser.add_argument("--seed", type=int, default=1_000_001)
     parser.add_argument("--policy", default="action_field")
+    parser.add_argument("--checkpoint", type=Path, help="the policy's checkpoint, if not the shipped one")
     parser.add_argument("--panels", type=int, default=4, help="frames shown (the first ones)")
     parser.add_argument("--out", type=Path, default=Path("results/trial.png"))
     args = parser.parse_args()
@@ -47,7 +48,7 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     folder = Path("runs") / f"figure_{args.garment}_{args.seed}_{args.policy}"
-    runner = sim_trial_runner(SimTrialSetup(garment=args.garment, seed=args.seed), make_policy(args.policy, args.seed),
+    runner = sim_trial_runner(SimTrialSetup(garment=args.garment, seed=args.seed), make_policy(args.policy, args.seed, args.checkpoint),
                               folder, TrialConfig(rerun=False), echo=print)
     runner.camera = camera = _KeepFrames(runner.camera)
     runner.run()

@@ -210,6 +210,30 @@ class SpatialActionMapPolicy:
         return PolicyDecision(candidates[0], candidates, None, time.perf_counter() - t0)
 
 
+    @torch.inference_mode()
+    def values_of(self, frame: Frame, pulls: list[PullAction]) -> np.ndarray:
+        """The network's value of given pulls (camera pixels): each at its pixel of the copy it belongs to, as
+        training reads a labelled pull (``spatial_action_map_loss``); NaN for a pull outside its copy."""
+        H, W = frame.rgb.shape[:2]
+        sx, sy = W / self.spec.width, H / self.spec.height
+        small = [((p.x_px + 0.5) / sx - 0.5, (p.y_px + 0.5) / sy - 0.5, p.theta_rad,
+                  p.distance_px / math.hypot(sx * math.cos(p.theta_rad), sy * math.sin(p.theta_rad))) for p in pulls]
+        pairs = [self.stack.nearest(a[2], a[3]) for a in small]
+        rgb = torch.from_numpy(np.ascontiguousarray(self.spec.resize_rgb(frame.rgb))).permute(2, 0, 1)[None].float()
+        thetas = stack_grid(self.stack, self.spec.width, self.spec.height, pairs)
+        copies = transform_stack(rgb.expand(len(pairs), -1, -1, -1), thetas).contiguous(memory_format=torch.channels_last)
+        stack = copies.contiguous().numpy()
+        values = np.concatenate([self.runner(stack[i : i + self.batch]) for i in range(0, len(stack), self.batch)])
+        out = np.full(len(pulls), np.nan)
+        for i, (a, (r, k)) in enumerate(zip(small, pairs)):
+            u, v = image_to_copy_px(a[0], a[1], float(self.stack.angles_rad[r]), self.stack.span(k),
+                                    self.spec.width, self.spec.height)
+            row, col = int(round(v)), int(round(u))
+            if 0 <= row < self.spec.height and 0 <= col < self.spec.width:
+                out[i] = values[i, row, col]
+        return out
+
+
 def load_sam_checkpoint(path: Path, backend: str = "torch") -> SpatialActionMapPolicy:
     from policies.checkpoint import load_checkpoint
 

@@ -14,7 +14,11 @@ Layout (one group):
                                         before it lack it
   samples/scene    (N,)         int64   row in scenes/*
   samples/action   (N, 4)       float32 x_px, y_px, theta_rad, distance_px (policy image)
-  samples/coverage_delta (N,)   float32 label for smoothing
+  samples/coverage_delta (N,)   float32 change of the garment's projected area over its flat area
+                                        (counts cloth slid out of the camera's view)
+  samples/view_coverage_delta (N,) float32 label for smoothing: change of the coverage the camera sees
+                                        (the simulator's own mask), what a trial is scored by; stores
+                                        made before Dec 18 lack it and read NaN
   samples/iou_delta      (N,)   float32 label for alignment
   samples/slid_m   (N,)         float32 distance the tip actually slid
   samples/contact  (N,)         bool
@@ -74,13 +78,15 @@ _SAMPLE_FIELDS = {
     "scene": ((), "int64"),
     "action": ((4,), "float32"),
     "coverage_delta": ((), "float32"),
+    "view_coverage_delta": ((), "float32"),
     "iou_delta": ((), "float32"),
     "slid_m": ((), "float32"),
     "contact": ((), "bool"),
     "proposer": ((), "int8"),
 }
 # Fields a format-1 store lacks, and the value they read as.
-_V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0}
+# What a field reads as in a store made before it existed (format 1, or before Dec 18 for the in-view label).
+_V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
 
 
 @dataclass
@@ -161,13 +167,17 @@ class DataStore:
     def has_after_masks(self) -> bool:
         return "samples/after_mask" in self.group
 
+    def _sample_arrays(self) -> list[str]:
+        """The sample fields this store has arrays for (a store keeps the fields of the code that made it)."""
+        return [name for name in _SAMPLE_FIELDS if f"samples/{name}" in self.group]
+
     def _truncate_to_committed(self) -> None:
         committed = self.committed
         for name in ("rgb", "mask", *_SCENE_FIELDS, *(["target"] if self.has_targets else [])):
             arr = self.group[f"scenes/{name}"]
             if arr.shape[0] != committed["scenes"]:
                 arr.resize((committed["scenes"], *arr.shape[1:]))
-        for name in (*_SAMPLE_FIELDS, *(["after_mask"] if self.has_after_masks else [])):
+        for name in (*self._sample_arrays(), *(["after_mask"] if self.has_after_masks else [])):
             arr = self.group[f"samples/{name}"]
             if arr.shape[0] != committed["samples"]:
                 arr.resize((committed["samples"], *arr.shape[1:]))
@@ -210,6 +220,7 @@ class DataStore:
         """Append several labelled states (one seed's rollout) and commit them together."""
         committed = self.committed
         index, total = committed["scenes"], committed["samples"]
+        sample_fields = [name for name in self._sample_arrays() if name != "scene"]
         for scene in scenes:
             n = len(next(iter(scene.samples.values()))) if scene.samples else 0
             self.group["scenes/rgb"].append(scene.rgb[None])
@@ -224,9 +235,8 @@ class DataStore:
             for name in _SCENE_FIELDS:
                 self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
             self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
-            for name, (tail, dtype) in _SAMPLE_FIELDS.items():
-                if name == "scene":
-                    continue
+            for name in sample_fields:
+                tail, dtype = _SAMPLE_FIELDS[name]
                 # reshape: a scene whose pulls were all skipped has no rows,
                 # and np.asarray([]) would lose the trailing dimensions.
                 raw = scene.samples.get(name, np.full(n, _V1_DEFAULTS.get(name, 0)))

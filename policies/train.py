@@ -30,6 +30,11 @@ from policies.registry import network_class, network_spec
 from policies.store import DataStore
 
 
+# Sample fields a model can be trained to score: smoothing by projected area or by what the camera sees of the
+# garment (stores made before Dec 18 lack the second), alignment by the IoU with the target.
+LABELS = ("coverage_delta", "view_coverage_delta", "iou_delta")
+
+
 @dataclass(frozen=True)
 class PruneConfig:
     drop_negative: bool = True
@@ -48,7 +53,7 @@ class TrainConfig:
     lr_schedule: str = "cosine"
     weight_decay: float = 1e-4
     val_fraction: float = 0.1
-    label: str = "coverage_delta"  # or "iou_delta" for alignment
+    label: str = "coverage_delta"  # one of LABELS
     # "action_field", or "spatial_action_map" for the baseline (same data, same backbone).
     model: str = "action_field"
     # Coverage changes are a few hundredths; scaled so that SmoothL1 works
@@ -84,8 +89,9 @@ class TrainConfig:
             raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
         if self.max_seeds < 0:
             raise ConfigError(f"max_seeds {self.max_seeds} must be 0 (all) or a count of scene seeds")
-        if self.label not in ("coverage_delta", "iou_delta"):
-            raise ConfigError(f"unknown label {self.label!r}; use coverage_delta (smoothing) or iou_delta (alignment)")
+        if self.label not in LABELS:
+            raise ConfigError(f"unknown label {self.label!r}; use view_coverage_delta or coverage_delta (smoothing: "
+                              "the coverage the camera sees, or the projected area), or iou_delta (alignment)")
         if self.conditioned and (self.label != "iou_delta" or self.model != "action_field"):
             raise ConfigError("a target-conditioned model is an action field trained for alignment (label iou_delta)")
         if self.target_variants < 1:
@@ -227,6 +233,10 @@ class TrainingData:
             if after is not None:
                 after = after[samples.pop("after_row")]
         labels = samples[config.label].astype(np.float32)
+        if np.isnan(labels).any():
+            unlabelled = [str(s.path) for s in stores if np.isnan(s.read_samples()[config.label]).any()]
+            raise ConfigError(f"{', '.join(unlabelled)} has no {config.label} label (made before the generator "
+                              "recorded it): train with label = \"coverage_delta\" or on a store generated since")
         self.raw_labels = labels
         self.raw_scene, self.raw_action = samples["scene"], samples["action"]
         rows, variant, row_labels = np.arange(len(labels)), np.zeros(len(labels), int), labels

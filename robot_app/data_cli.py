@@ -93,6 +93,7 @@ def data_expert(
     workers: WorkersOpt = 1,
     ray_address: RayAddressOpt = None,
     vertices: VerticesOpt = 400,
+    rank_by: Annotated[str, typer.Option(help="What the oracle's rollouts keep the best pull by: in_view (the coverage the camera sees, what a trial scores) or projected (the garment's projected area, as stores made before Dec 18).")] = "in_view",
 ) -> None:
     """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
 
@@ -104,7 +105,7 @@ def data_expert(
     config = ExpertDataConfig(
         categories=cats, hard_fraction=hard_fraction, oracle_fraction=oracle_fraction, vertices=vertices,
         candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
-        checkpoint=str(checkpoint) if checkpoint else None,
+        checkpoint=str(checkpoint) if checkpoint else None, rank_by=rank_by,
     )
     bar, progress = _progress_bar(seeds, "pulls")
     store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,
@@ -119,13 +120,18 @@ def data_summary(
     first_scenes: Annotated[Optional[int], typer.Option(help="Only the store's first N scenes.")] = None,
 ) -> None:
     """Scenes, pulls and the distribution of their coverage gains, with the options the store was made with."""
+    import numpy as np
+
     from policies.store import DataStore, label_summary
 
     opened = DataStore.open(store)
     s = label_summary(opened, first_scenes)
     typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard), {s['pulls']} labelled pulls")
-    typer.echo(f"coverage gain: mean {s['mean']:+.4f}, sd {s['sd']:.4f}; {s['share_gain']:.0%} gain over 0.005, "
-               f"{s['share_loss']:.0%} lose over 0.005")
+    for label, name in (("coverage_delta", "projected coverage gain"), ("view_coverage_delta", "in-view coverage gain")):
+        g = label_summary(opened, first_scenes, label)
+        if g["pulls"] and not np.isnan(g["mean"]):  # stores made before Dec 18 have no in-view label
+            typer.echo(f"{name}: mean {g['mean']:+.4f}, sd {g['sd']:.4f}; {g['share_gain']:.0%} gain over 0.005, "
+                       f"{g['share_loss']:.0%} lose over 0.005")
     if s["seeds"] != s["scenes"]:  # several labelled states a seed: say where they come from
         rollouts = ", ".join(f"{name} {n}" for name, n in s["rollouts"].items() if n)
         steps = ", ".join(str(n) for n in s["steps"])

@@ -3,7 +3,8 @@
 Each scene is a seeded garment instance crumpled hard or easy; from its
 snapshot, ``pulls_per_scene`` random pulls are tried (start on a visible
 garment pixel, theta uniform, d uniform over the distance head's range),
-each labelled with the change of coverage and of IoU with the target mask.
+each labelled with the change of coverage (the garment's projected area, and
+what the camera sees of it) and of IoU with the target mask.
 A scene's result depends only on its seed, so results do not depend on
 how scenes are scheduled across workers.
 """
@@ -32,6 +33,7 @@ from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, DataStore, SceneRecord
 from policies.targets import iou, random_fitting_pose, target_mask
+from trials.coverage import flat_area_px, mask_coverage_px
 
 
 @dataclass(frozen=True)
@@ -115,10 +117,13 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
             crumple(cell, difficulty, seed)
             snap = cell.snapshot()
             rgb = spec.resize_rgb(renderer.rgb())
-            mask = spec.resize_mask(renderer.garment_mask())
+            full_mask = renderer.garment_mask()
+            mask = spec.resize_mask(full_mask)
             if not mask.any():
                 return None
+            flat_px = flat_area_px(cell.flat_area_m2, camera.intrinsics(), camera.height_m)
             cov0, iou0 = cell.coverage(), iou(mask, target)
+            view0 = mask_coverage_px(full_mask, flat_px)
             ys, xs = np.nonzero(mask)
             centroid = np.array([xs.mean(), ys.mean()])
             ty, tx = np.nonzero(target)
@@ -126,7 +131,8 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
             after_masks = []
             d_lo, d_hi = spec.d_range_px
             m_per_px = spec.metres_per_px(camera.intrinsics(), camera.height_m)
-            rows: dict[str, list] = {k: [] for k in ("action", "coverage_delta", "iou_delta", "slid_m", "contact")}
+            rows: dict[str, list] = {k: [] for k in ("action", "coverage_delta", "view_coverage_delta", "iou_delta",
+                                                     "slid_m", "contact")}
             for _ in range(config.pulls_per_scene):
                 cell.restore(snap)
                 pick = int(rng.integers(len(xs)))
@@ -141,9 +147,11 @@ def generate_scene(seed: int, config: GenerationConfig) -> SceneRecord | None:
                     result = sim_pull(cell, start[:2], -theta, d_px * m_per_px)
                 except SimulationError:
                     continue  # a local blow-up: this sample's label would be noise
-                after_mask = spec.resize_mask(renderer.garment_mask())
+                full_after = renderer.garment_mask()
+                after_mask = spec.resize_mask(full_after)
                 rows["action"].append((x_px, y_px, theta, d_px))
                 rows["coverage_delta"].append(cell.coverage() - cov0)
+                rows["view_coverage_delta"].append(mask_coverage_px(full_after, flat_px) - view0)
                 rows["iou_delta"].append(iou(after_mask, target) - iou0)
                 rows["slid_m"].append(result.distance_slid_m)
                 rows["contact"].append(result.contact_made)
@@ -235,7 +243,7 @@ def cell_store_attrs(generation: dict) -> dict:
 _GENERATION_SECTIONS = ("generation", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
 _BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0, "flat_fraction": 0.0,
-                                  "target_fraction": 0.0, "after_masks": False}}
+                                  "target_fraction": 0.0, "after_masks": False, "rank_by": "projected"}}
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:

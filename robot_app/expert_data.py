@@ -17,7 +17,8 @@ with their true coverage change at the states kept:
 
 Candidates at a labelled state (``OracleConfig``): the action field's top
 pulls, the heuristic's, and uniform random ones; each is stored with who
-proposed it. A seed's states are committed together, and a seed's result
+proposed it, its change of the coverage the camera sees (the label a trial
+agrees with) and of the garment's projected area. A seed's states are committed together, and a seed's result
 depends only on the seed, so the store does not depend on how seeds were
 scheduled (one worker, several, or a Ray cluster) and a killed run resumes.
 """
@@ -44,9 +45,11 @@ from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
 from policies.targets import iou, target_mask
-from robot_app.oracle import OracleArm, OracleConfig, Outcome, Proposer, PullTrier, camera_d_range_px
+from robot_app.oracle import (OracleArm, OracleConfig, Outcome, Proposer, PullTrier, camera_d_range_px,
+                              in_view_coverage)
 
 MAX_ROLLOUT_STEPS = 9  # a trial decides at steps 0-9
+RANKINGS = ("in_view", "projected")
 
 
 @dataclass(frozen=True)
@@ -62,8 +65,14 @@ class ExpertDataConfig:
     image_height: int = 96
     random_appearance: bool = True
     checkpoint: str | None = None  # the rollout network; None: the shipped one
+    # What the oracle's rollouts keep the best pull by: "in_view", the coverage the camera sees (what a trial
+    # scores), or "projected", the garment's projected area, which counts cloth slid out of view (stores made
+    # before Dec 18). Every pull is labelled with both.
+    rank_by: str = "in_view"
 
     def __post_init__(self) -> None:
+        if self.rank_by not in RANKINGS:
+            raise ConfigError(f"rank_by {self.rank_by!r} is not one of {', '.join(RANKINGS)}")
         for name in ("hard_fraction", "oracle_fraction", "explore"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} {getattr(self, name)} is not a share; give 0 to 1")
@@ -125,7 +134,8 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
     camera = MockCamera(cell)
     arm = OracleArm(cell)
     mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
-    trier = PullTrier(cell, arm, mapper, config.candidates.press_force_n)
+    trier = PullTrier(cell, arm, mapper, config.candidates.press_force_n,
+                      in_view_coverage(cell, camera.ground_truth_mask))
     proposer = Proposer(config.candidates, field_policy, heuristic, camera_d_range_px(cell, spec))
     proposer.reseed(seed)
     rng = np.random.default_rng([seed, 13])
@@ -148,7 +158,8 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
             if plan.rollout == "oracle":
                 if not outcomes:
                     break
-                cell.restore(max(outcomes, key=lambda o: o.coverage_delta).after)
+                best = max(outcomes, key=lambda o: o.gain if config.rank_by == "in_view" else o.coverage_delta)
+                cell.restore(best.after)
             elif not _network_step(decision.candidates, rng, config.explore, arm, mapper, config):
                 break
     except SimulationError:
@@ -192,6 +203,7 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
         samples={
             "action": np.array([_to_policy_pixels(o.action, scale) for o in outcomes], np.float32).reshape(-1, 4),
             "coverage_delta": np.array([o.coverage_delta for o in outcomes], np.float32),
+            "view_coverage_delta": np.array([o.gain for o in outcomes], np.float32),  # the trier's objective
             "iou_delta": np.array(iou_delta, np.float32),
             "slid_m": np.array([o.result.distance_slid_m for o in outcomes], np.float32),
             "contact": np.array([o.result.contact_made for o in outcomes], bool),

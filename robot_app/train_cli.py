@@ -16,7 +16,7 @@ def train_cmd(
     batch_size: Annotated[Optional[int], typer.Option(help="Override [train] batch_size.")] = None,
     lr: Annotated[Optional[float], typer.Option(help="Override [train] lr.")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Override [train] threads (CPU).")] = None,
-    label: Annotated[Optional[str], typer.Option(help="coverage_delta (smoothing) or iou_delta (alignment).")] = None,
+    label: Annotated[Optional[str], typer.Option(help="view_coverage_delta or coverage_delta (smoothing: the coverage the camera sees, or the projected area) or iou_delta (alignment).")] = None,
     lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
     model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
     rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",

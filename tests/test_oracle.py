@@ -1,6 +1,7 @@
 """The oracle (best of K tried pulls) and the on-policy expert data it labels."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,6 +91,19 @@ def _seed_with(config: ExpertDataConfig, rollout: str, steps: int) -> int:
 
 
 @pytest.mark.slow
+def test_an_expert_store_whose_oracle_kept_pulls_by_projected_area_resumes_only_so():
+    from robot_app.datagen import check_same_generation
+    from robot_app.expert_data import store_attrs
+
+    old = store_attrs(ExpertDataConfig())
+    del old["generation"]["rank_by"]  # stores made before Dec 18
+    with pytest.raises(ConfigError, match="rank_by='projected', not 'in_view'"):
+        check_same_generation(Path("old"), old, store_attrs(ExpertDataConfig()))
+    check_same_generation(Path("old"), old, store_attrs(ExpertDataConfig(rank_by="projected")))
+    with pytest.raises(ConfigError, match="rank_by"):
+        ExpertDataConfig(rank_by="area")
+
+
 def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp_path):
     config = ExpertDataConfig(candidates=replace(SMALL, from_action_field=1), oracle_fraction=0.5, hard_fraction=1.0)
     oracle_seed = _seed_with(config, "oracle", 1)
@@ -104,10 +118,14 @@ def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp
     assert scenes["rollout"][oracle_rows].tolist() == [ROLLOUTS.index("none"), ROLLOUTS.index("oracle")]
     assert scenes["step"][by_seed[network_seed]] == 1
     assert scenes["rollout"][by_seed[network_seed]] == ROLLOUTS.index("action_field")
-    # The oracle's second state is where its best first pull led.
-    first = samples["scene"] == oracle_rows[0]
-    best = samples["coverage_delta"][first].max()
-    assert scenes["coverage"][oracle_rows[1]] == pytest.approx(scenes["coverage"][oracle_rows[0]] + best, abs=1e-3)
+    # The oracle's second state is where its first pull best by the camera's view led; each pull carries
+    # both its in-view and its projected coverage change.
+    first = np.flatnonzero(samples["scene"] == oracle_rows[0])
+    best = first[np.argmax(samples["view_coverage_delta"][first])]
+    assert scenes["coverage"][oracle_rows[1]] == pytest.approx(
+        scenes["coverage"][oracle_rows[0]] + samples["coverage_delta"][best], abs=1e-3)
+    assert np.isfinite(samples["view_coverage_delta"]).all()
+    assert np.abs(samples["view_coverage_delta"] - samples["coverage_delta"]).max() < 0.2
     assert set(samples["proposer"].tolist()) <= set(range(len(PROPOSERS)))
     assert PROPOSERS.index("action_field") in samples["proposer"]
     # Pulls are stored in policy pixels, on the garment.

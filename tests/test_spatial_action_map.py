@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from drivers.types import CameraIntrinsics, Frame
+from drivers.types import CameraIntrinsics, Frame, PullAction
 from policies.network import NetworkConfig
 from policies.spatial_action_map import (
     SpatialActionMapNet,
@@ -110,6 +110,21 @@ def test_the_policy_takes_the_arg_max_over_the_stack_back_to_the_image():
     a = decision.action
     assert 295 <= a.x_px <= 325 and 195 <= a.y_px <= 225
     assert len(decision.candidates) == 3
+
+
+def test_the_value_of_a_given_pull_is_the_one_the_stack_gave_it():
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[150:330, 200:450, 0] = np.linspace(0, 200, 250).astype(np.uint8)  # values differ from pixel to pixel
+    rgb[200:220, 300:320] = (255, 0, 0)
+    mask = np.zeros((480, 640), bool)
+    mask[150:330, 200:450] = True
+    frame = Frame(rgb, np.ones((480, 640), np.float32), CameraIntrinsics(640, 480, 615, 615, 319.5, 239.5), 0.0)
+    policy = SpatialActionMapPolicy(_RedIsValue(), StackConfig(rotations=4, scales=(1.0, 2.0)))
+    candidates = policy.act(frame, mask, k=4).candidates
+    values = policy.values_of(frame, candidates)
+    assert values == pytest.approx([c.score for c in candidates], abs=1e-4)
+    # A pull from the image's corner across it: the quarter-turned copy of scale 1 does not show that corner.
+    assert np.isnan(policy.values_of(frame, [PullAction(5.0, 5.0, math.pi / 2, 40.0, 0.0)])[0])
 
 
 def test_the_loss_trains_the_value_at_the_pull_and_the_background():

@@ -126,6 +126,17 @@ def test_a_store_that_records_its_physics_under_the_older_name_resumes():
         check_same_generation(Path("old"), old, store_attrs(GenerationConfig()))
 
 
+def test_a_store_made_before_the_in_view_label_grows_without_it_and_refuses_to_train_on_it(synthetic_store):
+    store = DataStore.open(synthetic_store, mode="a")
+    del store.group["samples/view_coverage_delta"]  # as stores made before Dec 18 are
+    store.append_scene(_scene(6, 3, np.random.default_rng(2)))
+    old = DataStore.open(synthetic_store)
+    assert old.n_samples == 63 and np.isnan(old.read_samples()["view_coverage_delta"]).all()
+    TrainingData(old, TrainConfig())  # its own label still trains
+    with pytest.raises(ConfigError, match="has no view_coverage_delta label.*coverage_delta"):
+        TrainingData(old, TrainConfig(label="view_coverage_delta"))
+
+
 def test_training_data_joins_several_stores(tmp_path):
     rng = np.random.default_rng(0)
     paths = []
@@ -377,6 +388,8 @@ def test_generation_labels_real_pulls_and_resumes(tmp_path):
     assert store.n_scenes == 1 and 1 <= store.n_samples <= 2
     samples = store.read_samples()
     assert np.all(np.abs(samples["coverage_delta"]) < 1.0) and samples["action"].shape[1] == 4
+    # A flat-laid towel's pulls stay in view: what the camera sees changes as the projected area does.
+    assert samples["view_coverage_delta"] == pytest.approx(samples["coverage_delta"], abs=0.02)
     assert store.attrs["physics"]["elastic_damping"] > 0 and store.attrs["generation"]["categories"] == ["towel"]
     again = generate(tmp_path / "gen", [3, 4], config, workers=1)
     assert sorted(again.scene_seeds()) == [3, 4]  # seed 3 was not generated twice
