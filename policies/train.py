@@ -83,8 +83,14 @@ class TrainConfig:
     # store kept after each pull; scenes without them train towards the paper's pose only.
     conditioned: bool = False
     target_variants: int = 8
+    # "state": each label minus the mean label of its state's pulls (all of them, before pruning), so that the
+    # model learns which of a state's pulls is better, not how easy the state is (a third of the expert store's
+    # label variance lies between states). A policy's arg-max needs only the first. "none": the gain itself.
+    label_baseline: str = "none"
 
     def __post_init__(self) -> None:
+        if self.label_baseline not in ("none", "state"):
+            raise ConfigError(f"label_baseline {self.label_baseline!r} is not none or state")
         if not 0.0 < self.data_fraction <= 1.0:
             raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
         if self.max_seeds < 0:
@@ -242,7 +248,13 @@ class TrainingData:
         rows, variant, row_labels = np.arange(len(labels)), np.zeros(len(labels), int), labels
         if self.bank is not None:
             rows, variant, row_labels = self._other_targets(samples["scene"], labels, after)
-        kept = prune_indices(row_labels, config.prune)
+        kept = prune_indices(row_labels, config.prune)  # by the gain itself, whatever the baseline
+        if config.label_baseline == "state":
+            # A state is a scene towards one target.
+            _, state = np.unique(np.column_stack([samples["scene"][rows], variant]), axis=0, return_inverse=True)
+            state = state.ravel()
+            sums, counts = np.bincount(state, row_labels), np.bincount(state)
+            row_labels = row_labels - (sums / np.maximum(counts, 1))[state].astype(np.float32)
         self.scene = samples["scene"][rows][kept]
         self.variant = variant[kept]
         self.action = samples["action"][rows][kept].astype(np.float32)

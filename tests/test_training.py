@@ -137,6 +137,20 @@ def test_a_store_made_before_the_in_view_label_grows_without_it_and_refuses_to_t
         TrainingData(old, TrainConfig(label="view_coverage_delta"))
 
 
+def test_a_state_baseline_leaves_each_states_labels_centred_and_prunes_by_the_gain(synthetic_store):
+    store = DataStore.open(synthetic_store)
+    gains, scene = store.read_samples()["coverage_delta"], store.read_samples()["scene"]
+    keep_all = PruneConfig(drop_negative=False, keep_low_fraction=1.0)
+    centred = TrainingData(store, TrainConfig(label_baseline="state", prune=keep_all))
+    for s in np.unique(scene):
+        assert centred.label[centred.scene == s] == pytest.approx(gains[scene == s] - gains[scene == s].mean(), abs=1e-6)
+    # Pruning drops the pulls that lose, by their gain, before the baseline moves any label below zero.
+    pruned = TrainingData(store, TrainConfig(label_baseline="state", prune=PruneConfig(keep_low_fraction=1.0)))
+    assert len(pruned.label) == np.sum(gains >= 0) and (pruned.label < 0).any()
+    with pytest.raises(ConfigError, match="label_baseline"):
+        TrainConfig(label_baseline="scene")
+
+
 def test_training_data_joins_several_stores(tmp_path):
     rng = np.random.default_rng(0)
     paths = []
