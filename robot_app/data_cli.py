@@ -132,6 +132,16 @@ def data_summary(
         if g["pulls"] and not np.isnan(g["mean"]):  # stores made before Dec 18 have no in-view label
             typer.echo(f"{name}: mean {g['mean']:+.4f}, sd {g['sd']:.4f}; {g['share_gain']:.0%} gain over 0.005, "
                        f"{g['share_loss']:.0%} lose over 0.005")
+    samples = opened.read_samples()
+    shown = samples["scene"] < s["scenes"]
+    projected, in_view = samples["coverage_delta"][shown], samples["view_coverage_delta"][shown]
+    if len(projected) > 2 and not np.isnan(in_view).any():
+        typer.echo(f"in-view against projected gain: correlation {np.corrcoef(projected, in_view)[0, 1]:.3f}, "
+                   f"mean difference {np.abs(projected - in_view).mean():.4f}")
+    masks = opened.group["scenes/mask"][: s["scenes"]]
+    if len(masks):  # where in-view and projected coverage part
+        border = masks[:, 0].any(1) | masks[:, -1].any(1) | masks[:, :, 0].any(1) | masks[:, :, -1].any(1)
+        typer.echo(f"states whose garment touches the image border: {border.mean():.0%}")
     if s["seeds"] != s["scenes"]:  # several labelled states a seed: say where they come from
         rollouts = ", ".join(f"{name} {n}" for name, n in s["rollouts"].items() if n)
         steps = ", ".join(str(n) for n in s["steps"])

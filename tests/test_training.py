@@ -481,6 +481,15 @@ def test_data_summary_counts_the_first_scenes_and_their_gains(synthetic_store):
     assert first["share_gain"] == pytest.approx(np.mean(gains[:20] > 0.005))
     result = CliRunner().invoke(app, ["data", "summary", str(synthetic_store)])
     assert result.exit_code == 0 and "6 scenes (6 hard), 60 labelled pulls" in result.stdout
+    assert "in-view" not in result.stdout  # these scenes carry no in-view label
+    assert "touches the image border: 0%" in result.stdout
+    scene = _scene(0, 10, np.random.default_rng(3))
+    scene.samples["view_coverage_delta"] = scene.samples["coverage_delta"] - 0.01
+    both = DataStore.create_or_open(synthetic_store.parent / "both", 96, 128, {})
+    both.append_scene(scene)
+    result = CliRunner().invoke(app, ["data", "summary", str(synthetic_store.parent / "both")])
+    assert "in-view coverage gain" in result.stdout
+    assert "in-view against projected gain: correlation 1.000, mean difference 0.0100" in result.stdout
 
 
 def test_a_data_fraction_keeps_whole_seeds_in_store_order():
