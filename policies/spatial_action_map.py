@@ -209,7 +209,6 @@ class SpatialActionMapPolicy:
             raise PolicyError("no copy of the image shows the garment; nothing to pull")
         return PolicyDecision(candidates[0], candidates, None, time.perf_counter() - t0)
 
-
     @torch.inference_mode()
     def values_of(self, frame: Frame, pulls: list[PullAction]) -> np.ndarray:
         """The network's value of given pulls (camera pixels): each at its pixel of the copy it belongs to, as

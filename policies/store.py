@@ -84,7 +84,6 @@ _SAMPLE_FIELDS = {
     "contact": ((), "bool"),
     "proposer": ((), "int8"),
 }
-# Fields a format-1 store lacks, and the value they read as.
 # What a field reads as in a store made before it existed (format 1, or before Dec 18 for the in-view label).
 _V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
 
