@@ -50,6 +50,7 @@ def eval_cmd(
         checkpoint_path,
         evaluate,
         markdown_table,
+        read_results,
         summarize,
         write_reports,
     )
@@ -87,21 +88,29 @@ def eval_cmd(
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
                     length_scale_for(name, pull_length_scale))
+    from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
+
+    def reports(rows: list[dict]) -> list[Path]:
+        return write_alignment_reports(out, rows, config) if align else write_reports(out, rows, config)
+
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
+    resumed_at: int | None = None
 
     def progress(done: int, total: int) -> None:
+        nonlocal resumed_at
         bar.n = done
         bar.refresh()
+        if resumed_at is None:
+            resumed_at = done  # the first call counts the scenes an earlier run finished
+        elif done < total:
+            reports(read_results(out))  # a run stopped before its end leaves the tables of what it finished
 
     rows = evaluate(out, config, progress, replace=replace)
     bar.close()
+    written = reports(rows)
     if align:
-        from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
-
-        written = write_alignment_reports(out, rows, config)
         typer.echo(alignment_table(summarize_alignment(rows, config), config))
     else:
-        written = write_reports(out, rows, config)
         typer.echo(markdown_table(summarize(rows, config), config))
     typer.echo("wrote " + ", ".join(str(p) for p in written))
 

@@ -189,3 +189,28 @@ def test_one_process_evaluating_two_checkpoints_in_turn_runs_each_with_its_own_w
     assert _policy("action_field_single", 1, shipped) is first  # the next scene reuses the loaded one
     a, b = (next(iter(p.net.state_dict().values())) for p in (first, second))
     assert not (a == b).all()
+
+
+def test_an_evaluation_stopped_midway_leaves_the_tables_of_the_scenes_it_finished(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import robot_app.evaluation as evaluation
+    from robot_app.cli import app
+
+    ran = evaluation._worker
+    calls = []
+
+    def stopped_after_one(job):
+        calls.append(job)
+        if len(calls) > 1:
+            raise KeyboardInterrupt  # the user stops the run during its second scene
+        return ran(job)
+
+    monkeypatch.setattr(evaluation, "_worker", stopped_after_one)
+    result = CliRunner().invoke(app, ["eval", "--policies", "heuristic", "--categories", "towel", "--difficulties",
+                                      "easy", "--scenes", "2", "--max-actions", "1", "--plateau-actions", "0",
+                                      "--workers", "1", "--out", str(tmp_path)])
+    assert result.exit_code != 0 and len(calls) == 2
+    table = (tmp_path / "results.md").read_text()
+    assert "towel easy" in table and "heuristic" in table
+    assert [s["n"] for s in json.loads((tmp_path / "results.json").read_text())] == [1]
