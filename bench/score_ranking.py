@@ -1,6 +1,8 @@
 """How well a checkpoint's score ranks the labelled pulls of a store's held-out states.
 
     python bench/score_ranking.py --store data/long_sleeve_expert --checkpoint policies/checkpoints/action_field.pt
+    python bench/score_ranking.py --store data/long_sleeve_expert --config configs/sam_expert.toml \
+        --sam-checkpoint runs/sam_expert/last.pt
     python bench/score_ranking.py --store data/long_sleeve_expert --store data/long_sleeve_align \
         --config configs/align_any.toml --checkpoint policies/checkpoints/action_field_align_any.pt
 
@@ -20,7 +22,7 @@ import numpy as np
 
 from policies.checkpoint import load_checkpoint
 from policies.store import DataStore
-from policies.train import TrainingData, random_target_ranking, ranking
+from policies.train import TrainingData, random_target_ranking, ranking, ranking_of
 from policies.train_config import load_train_config
 
 
@@ -55,11 +57,29 @@ class HeuristicScore:
         return {"score": torch.from_numpy(np.stack(scores))}
 
 
+def sam_values(checkpoint: Path, data: TrainingData, states: np.ndarray):
+    """(the spatial action map's values of a state's labelled pulls, their gains), state by state."""
+    from drivers.types import CameraIntrinsics, Frame, PullAction
+    from policies.spatial_action_map import load_sam_checkpoint
+
+    policy = load_sam_checkpoint(checkpoint)
+    h, w = data.mask.shape[1:]
+    for state in states:
+        rows = np.flatnonzero(data.raw_scene == state)
+        # The store's image is the policy image: its pixels are the pulls' pixels.
+        frame = Frame(data.rgb[state], np.zeros((h, w), np.float32), CameraIntrinsics(w, h, 1.0, 1.0, w / 2, h / 2), 0.0)
+        pulls = [PullAction(*map(float, a), 0.0) for a in data.raw_action[rows]]
+        yield policy.values_of(frame, pulls), data.raw_labels[rows]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", type=Path, action="append", required=True, help="repeat for several")
     parser.add_argument("--config", type=Path, help="training config whose label, pruning and targets to use")
     parser.add_argument("--checkpoint", type=Path, help="an action-field checkpoint; omit for the heuristic's score")
+    parser.add_argument("--sam-checkpoint", type=Path,
+                        help="a spatial-action-map checkpoint instead: its value of each labelled pull, at the pull's "
+                             "pixel of the copy it belongs to")
     parser.add_argument("--split", choices=("val", "all"), default="val")
     args = parser.parse_args()
     from robot_app.datagen import scene_target_bank, scene_targets
@@ -69,11 +89,17 @@ def main() -> None:
     states = np.unique(data.raw_scene)
     if args.split == "val":
         states = states[np.isin(data.scene_seed[states], data.val_seeds)]
+    stores = ", ".join(map(str, args.store))
+    held = "held-out " if args.split == "val" else ""
+    if args.sam_checkpoint:
+        r = ranking_of(sam_values(args.sam_checkpoint, data, states))
+        print(f"{args.sam_checkpoint} on {r.states} {held}states of {stores} ({config.label}): best-valued pull "
+              f"within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
+              f"mean regret {r.regret:.4f}")
+        return
     net = load_checkpoint(args.checkpoint, kind="action_field")[0] if args.checkpoint else HeuristicScore()
     if isinstance(net, HeuristicScore):
         net.masks = data.mask[states]
-    stores = ", ".join(map(str, args.store))
-    held = "held-out " if args.split == "val" else ""
     r = ranking(net, data, states, batch=len(states))
     print(f"{args.checkpoint or 'the heuristic'} on {r.states} {held}states of {stores} ({config.label}): "
           f"best-scored pull within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "

@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -432,16 +432,23 @@ def ranking(net: torch.nn.Module, data: "TrainingData", scenes: np.ndarray, batc
     with torch.inference_mode():
         scores = np.concatenate([predict_maps(net, data.network_images(scenes[i : i + batch], variant))["score"]
                                  for i in range(0, len(scenes), batch)]) if len(scenes) else np.zeros((0, 1, 1))
-    hits, regrets, chance = [], [], []
     h, w = scores.shape[1:] if len(scenes) else (1, 1)
+    pairs = []
     for score, scene in zip(scores, scenes):
         rows = np.flatnonzero(data.raw_scene == scene)
-        if len(rows) < 2:
-            continue
-        gains = labels[rows]
         x = np.clip(np.round(data.raw_action[rows, 0]).astype(int), 0, w - 1)
         y = np.clip(np.round(data.raw_action[rows, 1]).astype(int), 0, h - 1)
-        chosen = gains[int(np.argmax(score[y, x]))]
+        pairs.append((score[y, x], labels[rows]))
+    return ranking_of(pairs)
+
+
+def ranking_of(states: Iterable[tuple[np.ndarray, np.ndarray]]) -> Ranking:
+    """``Ranking`` from each state's (values of its labelled pulls, their gains); a NaN value is never chosen."""
+    hits, regrets, chance = [], [], []
+    for values, gains in states:
+        if len(gains) < 2:
+            continue
+        chosen = gains[int(np.argmax(np.nan_to_num(values, nan=-np.inf)))]
         hits.append(chosen >= gains.max() - 0.01)
         regrets.append(gains.max() - chosen)
         chance.append(np.mean(gains >= gains.max() - 0.01))

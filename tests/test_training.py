@@ -519,3 +519,13 @@ def test_the_model_card_names_the_inference_the_policy_runs(tmp_path, train_conf
     card = write_model_card(tmp_path / "card.md", "m.pt", payload).read_text()
     assert ("three mirror images" in card) is mirror_average
     assert ("runs the one-image pass" in card) is not mirror_average
+
+
+def test_a_ranking_never_chooses_a_pull_its_model_could_not_value():
+    from policies.train import ranking_of
+
+    # The first pull, the best, lies outside every copy the model sees: the choice falls to the best valued one.
+    r = ranking_of([(np.array([np.nan, 0.1, 0.2]), np.array([0.05, 0.0, 0.045])),
+                    (np.array([0.3, 0.1]), np.array([0.02, 0.01]))])
+    assert r.states == 2 and r.within_001 == 1.0 and r.regret == pytest.approx(0.0025)
+    assert r.chance_within_001 == pytest.approx((2 / 3 + 1.0) / 2)
