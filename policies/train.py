@@ -85,7 +85,8 @@ class TrainConfig:
     target_variants: int = 8
     # "state": each label minus the mean label of its state's pulls (all of them, before pruning), so that the
     # model learns which of a state's pulls is better, not how easy the state is (a third of the expert store's
-    # label variance lies between states). A policy's arg-max needs only the first. "none": the gain itself.
+    # label variance lies between states); a policy's arg-max needs only the order within a state. "none": the
+    # gain itself.
     label_baseline: str = "none"
 
     def __post_init__(self) -> None:
