@@ -18,9 +18,10 @@ with their true coverage change at the states kept:
 Candidates at a labelled state (``OracleConfig``): the action field's top
 pulls, the heuristic's, and uniform random ones; each is stored with who
 proposed it, its change of the coverage the camera sees (the label a trial
-agrees with) and of the garment's projected area. A seed's states are committed together, and a seed's result
-depends only on the seed, so the store does not depend on how seeds were
-scheduled (one worker, several, or a Ray cluster) and a killed run resumes.
+agrees with) and of the garment's projected area. A seed's states are
+committed together, and a seed's result depends only on the seed, so the
+store does not depend on how seeds were scheduled (one worker, several, or a
+Ray cluster) and a killed run resumes.
 """
 
 from __future__ import annotations

@@ -90,7 +90,6 @@ def _seed_with(config: ExpertDataConfig, rollout: str, steps: int) -> int:
     return next(s for s in range(500) if (p := seed_plan(s, config)).rollout == rollout and p.steps == steps)
 
 
-@pytest.mark.slow
 def test_an_expert_store_whose_oracle_kept_pulls_by_projected_area_resumes_only_so():
     from robot_app.datagen import check_same_generation
     from robot_app.expert_data import store_attrs
@@ -104,6 +103,7 @@ def test_an_expert_store_whose_oracle_kept_pulls_by_projected_area_resumes_only_
         ExpertDataConfig(rank_by="area")
 
 
+@pytest.mark.slow
 def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp_path):
     config = ExpertDataConfig(candidates=replace(SMALL, from_action_field=1), oracle_fraction=0.5, hard_fraction=1.0)
     oracle_seed = _seed_with(config, "oracle", 1)
