@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.report import print_and_keep
 from calibration.table_mapping import TableMapper
 from drivers.types import PullAction
 from mock_hardware.cell import SimulationError
@@ -94,11 +95,8 @@ def main() -> None:
         f"sd of the mean gain between a state's pulls (what ranking can win): {statistics.mean(between):.4f}",
         f"best try of a state minus its mean (what a best-of-all-tries oracle gets): {statistics.mean(best_minus_mean):.4f}",
     ]
-    print("\n".join(summary))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(f"$ python bench/gain_noise.py --scenes {args.scenes} --first-seed {args.first_seed} "
-                            f"--nudges {args.nudges} --scale {args.scale:g}\n" + "\n".join(lines + summary) + "\n")
+    print_and_keep(summary, args.out, f"python bench/gain_noise.py --scenes {args.scenes} --first-seed "
+                   f"{args.first_seed} --nudges {args.nudges} --scale {args.scale:g}", lines)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from calibration.table_mapping import TableMapper
 from mock_hardware.cell import SimulationError
 from mock_hardware.drivers import MockCamera
+from bench.report import print_and_keep
 from policies.action_field import ActionFieldPolicy
 from policies.heuristic import HeuristicPolicy
 from policies.spatial_action_map import load_sam_checkpoint
@@ -105,11 +106,8 @@ def main() -> None:
                            f"correlation {np.corrcoef(a[:, 0], a[:, 1])[0, 1] if len(a) > 2 else float('nan'):+.2f}")
     summary.append(f"  best-valued of the store-like proposals: true {np.mean(picked_among_proposals):+.4f} "
                    f"(their mean {np.mean(proposal_mean):+.4f}, their best {np.mean(proposal_best):+.4f})")
-    print("\n".join(summary))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(f"$ python bench/sam_value_check.py --checkpoint {args.checkpoint} --scenes {args.scenes} "
-                            f"--first-seed {args.first_seed}\n" + "\n".join(lines + summary) + "\n")
+    print_and_keep(summary, args.out, f"python bench/sam_value_check.py --checkpoint {args.checkpoint} --scenes "
+                   f"{args.scenes} --first-seed {args.first_seed}", lines)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,13 @@
+"""A benchmark script's printed result, also kept in a file that starts with the command that made it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def print_and_keep(summary: list[str], out: Path | None, command: str, lines: list[str] = ()) -> None:
+    """Print ``summary``; with ``out``, write ``$ command``, the per-scene ``lines`` and the summary there."""
+    print("\n".join(summary))
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(f"$ {command}\n" + "\n".join([*lines, *summary]) + "\n")
