@@ -171,11 +171,16 @@ class SpatialActionMapPolicy:
         self.batch = batch
         self._thetas = stack_grid(stack, self.spec.width, self.spec.height)
 
-    def network_input(self, rgb: np.ndarray) -> torch.Tensor:
-        """The whole stack, as the network sees it in one decision."""
+    def network_input(self, rgb: np.ndarray, thetas: torch.Tensor | None = None) -> torch.Tensor:
+        """The copies of the image the network sees: the whole stack, or those of ``thetas`` (``stack_grid``)."""
+        thetas = self._thetas if thetas is None else thetas
         small = torch.from_numpy(np.ascontiguousarray(self.spec.resize_rgb(rgb))).permute(2, 0, 1)[None].float()
-        return transform_stack(small.expand(self.stack.size, -1, -1, -1), self._thetas).contiguous(
+        return transform_stack(small.expand(len(thetas), -1, -1, -1), thetas).contiguous(
             memory_format=torch.channels_last)
+
+    def _values(self, copies: torch.Tensor) -> np.ndarray:
+        stack = copies.contiguous().numpy()
+        return np.concatenate([self.runner(stack[i : i + self.batch]) for i in range(0, len(stack), self.batch)])
 
     @torch.inference_mode()
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
@@ -185,9 +190,7 @@ class SpatialActionMapPolicy:
         copies = self.network_input(frame.rgb)
         small_mask = torch.from_numpy(self.spec.resize_mask(mask))[None, None].float()
         copy_masks = transform_stack(small_mask.expand(self.stack.size, -1, -1, -1), self._thetas, mode="nearest")[:, 0] > 0.5
-        stack = copies.contiguous().numpy()
-        values = np.concatenate([self.runner(stack[i : i + self.batch]) for i in range(0, len(stack), self.batch)])
-        values = np.where(copy_masks.numpy(), values, -np.inf)
+        values = np.where(copy_masks.numpy(), self._values(copies), -np.inf)
         n_scales = len(self.stack.scales)
         # Best pixel of each copy, then the best copies: candidates across directions and lengths.
         best = values.reshape(len(values), -1).max(axis=1)
@@ -218,11 +221,8 @@ class SpatialActionMapPolicy:
         small = [((p.x_px + 0.5) / sx - 0.5, (p.y_px + 0.5) / sy - 0.5, p.theta_rad,
                   p.distance_px / math.hypot(sx * math.cos(p.theta_rad), sy * math.sin(p.theta_rad))) for p in pulls]
         pairs = [self.stack.nearest(a[2], a[3]) for a in small]
-        rgb = torch.from_numpy(np.ascontiguousarray(self.spec.resize_rgb(frame.rgb))).permute(2, 0, 1)[None].float()
         thetas = stack_grid(self.stack, self.spec.width, self.spec.height, pairs)
-        copies = transform_stack(rgb.expand(len(pairs), -1, -1, -1), thetas).contiguous(memory_format=torch.channels_last)
-        stack = copies.contiguous().numpy()
-        values = np.concatenate([self.runner(stack[i : i + self.batch]) for i in range(0, len(stack), self.batch)])
+        values = self._values(self.network_input(frame.rgb, thetas))
         out = np.full(len(pulls), np.nan)
         for i, (a, (r, k)) in enumerate(zip(small, pairs)):
             u, v = image_to_copy_px(a[0], a[1], float(self.stack.angles_rad[r]), self.stack.span(k),
