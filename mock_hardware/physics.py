@@ -6,7 +6,9 @@ Values were probed with MuJoCo 4.0.1 on a 2-core machine; see
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import ast
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,14 @@ class CellPhysics:
     solver: str = "CG"
     solver_iterations: int = 20
     solver_tolerance: float = 1e-5
+    # MuJoCo's contact softness scales with the effective mass at a contact,
+    # and a cloth vertex weighs 0.1 g: under pyramidal cones friction on the
+    # cloth is soft, and a tip pressing 3 N on one flat layer slides over it
+    # (the cloth under it follows 12-52 % of the slide, bench/tip_grip.py).
+    # Elliptic cones with impratio > 1 make friction stiffer than the normal
+    # direction. Physics version 3 runs pyramidal at 1; see docs/simulation.md.
+    friction_cone: str = "pyramidal"
+    impratio: float = 1.0
 
     # --- garment -----------------------------------------------------------
     # Light cotton jersey is about 150 g/m^2; the mass follows the area.
@@ -127,3 +137,18 @@ PHYSICS_VERSION = 3
 FLAT_CONTACT_SPARE = 1.2
 
 DEFAULT_PHYSICS = CellPhysics()
+
+
+def physics_with(changes: Sequence[str]) -> CellPhysics:
+    """Today's physics with ``KEY=VALUE`` changes (Python literals), for benchmarks that try other values."""
+    known = {f.name for f in fields(CellPhysics)}
+    parsed = {}
+    for item in changes:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise ValueError(f"physics change {item!r}: give KEY=VALUE with KEY one of {', '.join(sorted(known))}")
+        try:
+            parsed[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parsed[key] = value  # a bare word, e.g. friction_cone=elliptic
+    return replace(DEFAULT_PHYSICS, **parsed)

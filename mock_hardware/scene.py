@@ -131,7 +131,8 @@ def build_cell_xml(
 <mujoco model="robot_app_cell">
   <compiler autolimits="true"/>
   <option timestep="{p.timestep_s}" integrator="{p.integrator}" solver="{p.solver}"
-          iterations="{p.solver_iterations}" tolerance="{p.solver_tolerance}">
+          iterations="{p.solver_iterations}" tolerance="{p.solver_tolerance}"
+          cone="{p.friction_cone}" impratio="{p.impratio}">
     <flag refsafe="{'enable' if p.refsafe else 'disable'}"/>
   </option>
   <size memory="256M"/>

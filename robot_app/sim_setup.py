@@ -7,6 +7,7 @@ from pathlib import Path
 from mock_hardware.cell import SimCell
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import GarmentOutline, catalogue_outline, load_outline_file
+from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics
 from mock_hardware.scene import Appearance, SimCameraConfig
 
 
@@ -24,10 +25,11 @@ def make_sim_cell(
     vertices: int = 400,
     random_appearance: bool = False,
     camera: SimCameraConfig = SimCameraConfig(),
+    physics: CellPhysics = DEFAULT_PHYSICS,
 ) -> SimCell:
     """A cell whose garment (size drawn from the seed) is crumpled by the seed."""
     outline = garment_outline(garment, garment_file, seed, camera)
     appearance = Appearance.random(seed) if random_appearance else Appearance()
-    cell = SimCell(outline, camera=camera, appearance=appearance, target_vertices=vertices)
+    cell = SimCell(outline, physics=physics, camera=camera, appearance=appearance, target_vertices=vertices)
     crumple(cell, difficulty, seed)
     return cell

@@ -138,3 +138,17 @@ def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp
     with pytest.raises(ConfigError, match="resume it with the same options"):
         generate_expert(tmp_path / "s", [oracle_seed], replace(config, oracle_fraction=0.4))
     assert DataStore.open(tmp_path / "s").format_version == 2
+
+
+def test_a_store_made_before_the_cell_named_its_friction_cone_resumes_on_todays_cell():
+    from robot_app.datagen import check_same_generation
+    from robot_app.expert_data import store_attrs
+
+    today = store_attrs(ExpertDataConfig())
+    old = store_attrs(ExpertDataConfig())
+    del old["physics"]["friction_cone"], old["physics"]["impratio"]  # stores made before Dec 18
+    check_same_generation(Path("old"), old, today)
+    elliptic = store_attrs(ExpertDataConfig())
+    elliptic["physics"]["friction_cone"] = "elliptic"
+    with pytest.raises(ConfigError, match="friction_cone='elliptic', not 'pyramidal'"):
+        check_same_generation(Path("other"), elliptic, today)
