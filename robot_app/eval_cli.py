@@ -37,6 +37,9 @@ def eval_cmd(
         help="Results in OUT of a named policy made with other weights are moved to OUT/replaced/ and run again.")] = False,
     backend: Annotated[str, typer.Option(help="Runtime of the learned policies: auto (OpenVINO when installed), openvino (bf16 on AMX, else f32), torch.")] = "auto",
     pull_length_scale: Annotated[float, typer.Option(help="Smoothing: the action field's and the heuristic's pull lengths times this (0.25-4).", min=0.25, max=4.0)] = 1.0,
+    physics: Annotated[str, typer.Option(
+        help="Changes to the simulated cell's physics, e.g. 'friction_cone=elliptic impratio=10' "
+             "(docs/simulation.md); results then describe that cell, not today's.")] = "",
     targets: Annotated[str, typer.Option(help="--task align: paper (the paper's pose) or random (a pose per scene, drawn from its seed; the action field then needs a target-conditioned model, policies/checkpoints/action_field_align_any.pt by default).")] = "paper",
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
@@ -72,6 +75,7 @@ def eval_cmd(
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
         backend=resolve_backend(backend), pull_length_scale=pull_length_scale, targets=targets,
+        physics_changes=physics,
     )
     if pull_length_scale != 1.0 and align:
         raise ConfigError("--pull-length-scale is for smoothing; alignment pulls are as long as the target asks")

@@ -57,12 +57,24 @@ class EvalConfig:
     # Alignment targets: "paper" (the paper's pose) or "random" (a pose drawn from each scene's seed that the
     # garment fits in view at; the learned policy then needs a target-conditioned model).
     targets: str = "paper"
+    # Changes to today's physics, "KEY=VALUE ..." (mock_hardware/physics.py physics_with), to see what another
+    # cell would give; "" is today's cell, the one every store and table is made on.
+    physics_changes: str = ""
 
     def __post_init__(self) -> None:
-        if self.targets not in TARGET_KINDS:
-            from drivers.errors import ConfigError
+        from drivers.errors import ConfigError
 
+        if self.targets not in TARGET_KINDS:
             raise ConfigError(f"unknown targets {self.targets!r}; choose {' or '.join(TARGET_KINDS)}")
+        try:
+            self.physics()
+        except ValueError as exc:
+            raise ConfigError(f"--physics: {exc}") from None
+
+    def physics(self):
+        from mock_hardware.physics import physics_with
+
+        return physics_with(self.physics_changes.split())
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
@@ -93,10 +105,10 @@ _POLICIES: dict[tuple, object] = {}
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices",
-                 "physics_version", "backend", "task", "pull_length_scale", "targets")
+                 "physics_version", "backend", "task", "pull_length_scale", "targets", "physics_changes")
 # What a folder written before a key existed was run with.
 _BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "backend": "torch", "task": "smooth", "pull_length_scale": 1.0,
-                   "targets": "paper"}
+                   "targets": "paper", "physics_changes": ""}
 
 
 def recorded_setting(before: dict, key: str, config: EvalConfig):
@@ -155,7 +167,9 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
         if previous != getattr(config, key):
             # No setting brings old physics back: only another folder helps.
             advice = "choose another --out" if key == "physics_version" else "rerun with those settings or choose another --out"
-            raise ConfigError(f"{out} holds results made with {key}={previous}, not {getattr(config, key)}; {advice}")
+            now = getattr(config, key)
+            shown = (repr(previous), repr(now)) if isinstance(now, str) else (previous, now)  # '' must show
+            raise ConfigError(f"{out} holds results made with {key}={shown[0]}, not {shown[1]}; {advice}")
     stale = _stale(before.get("weights", {}), rows, weights)
     if stale:
         name, old = next(iter(stale.items()))
@@ -235,7 +249,7 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     from trials.stopping import StopRule
 
     category, difficulty, seed = job
-    cell = make_sim_cell(category, None, difficulty, seed, config.vertices)
+    cell = make_sim_cell(category, None, difficulty, seed, config.vertices, physics=config.physics())
     start = cell.snapshot()
     setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
                           target_pose=scene_target_pose(cell, seed) if config.targets == "random" else None)
@@ -427,6 +441,8 @@ def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
     lines.append("")
     lines.append(f"Scenes per garment and difficulty: {', '.join(map(str, sorted(n)))}; mean initial coverage: {initial}. "
                  f"Coverage from the runner's segmented image; ± is the standard error.")
+    if config.physics_changes:
+        lines.append(f"On a cell with other physics than today's: {config.physics_changes}.")
     return "\n".join(lines)
 
 

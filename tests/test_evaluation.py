@@ -92,6 +92,23 @@ def test_a_folder_resumes_only_with_its_own_settings_and_weights(tmp_path):
         check_resumable(tmp_path, config, {"action_field": "aaaa"})
 
 
+def test_a_folder_of_todays_cell_is_not_topped_up_with_trials_of_other_physics(tmp_path):
+    from robot_app.evaluation import check_resumable
+
+    (tmp_path / RESULTS_NAME).write_text(json.dumps(
+        {"policy": "heuristic", "category": "tshirt", "difficulty": "hard", "seed": 1, "coverages": [0.4, 0.5]}) + "\n")
+    # Written before the key existed: today's cell.
+    (tmp_path / "config.json").write_text(json.dumps({"max_actions": 10, "repeat_radius_px": 32.0,
+                                                      "physics_version": PHYSICS_VERSION, "weights": {}}))
+    check_resumable(tmp_path, EvalConfig(policies=("heuristic",)), {})
+    other = EvalConfig(policies=("heuristic",), physics_changes="friction_cone=elliptic impratio=10")
+    assert (other.physics().friction_cone, other.physics().impratio) == ("elliptic", 10)
+    with pytest.raises(ConfigError, match="physics_changes='', not 'friction_cone=elliptic impratio=10'"):
+        check_resumable(tmp_path, other, {})
+    with pytest.raises(ConfigError, match="--physics: physics change 'tip_fricton=2'"):
+        EvalConfig(physics_changes="tip_fricton=2")
+
+
 def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_path):
     from robot_app.evaluation import check_resumable, set_aside, stale_policies, trial_folder
 
