@@ -7,8 +7,7 @@ state. This runs the same kind of nudges (start +-0.1 policy pixel, +-0.3 degree
 same snapshot and, besides each try's gain, measures the grip: how many of the garment's vertices moved at least
 half the slide, and how far the vertex that moved most near the start went (a fraction of the slide). If the
 spread of the gain among one pull's nudges goes with the spread of the grip, the noise is the tip catching a
-different part of the garment's mesh, which has one vertex every ``--`` (printed) centimetres against a tip of
-1 cm radius.
+different part of the garment's mesh (its mean edge length is printed; the tip's radius is 1 cm).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ A flat towel lies on the table; the tip presses (3 N, force mode) at --starts po
 middle and slides --slide-cm. A rubber tip on one layer of cotton grips it (tip-cloth friction 1.5, cloth-table
 0.2): the cloth under the tip should follow the whole slide, dragging the towel with it, wherever the press
 lands. The figure is how far the cloth within 2 cm of the start moved, as a fraction of the tip's slide; its
-spread over starts a millimetre apart is a grip that depends on where the press meets the mesh.
+spread over starts 5 mm apart is a grip that depends on where the press meets the mesh.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ class CellPhysics:
     # MuJoCo's contact softness scales with the effective mass at a contact,
     # and a cloth vertex weighs 0.1 g: under pyramidal cones friction on the
     # cloth is soft, and a tip pressing 3 N on one flat layer slides over it
-    # (the cloth under it follows 12-52 % of the slide, bench/tip_grip.py).
+    # (the cloth under it follows 16-68 % of the slide, bench/tip_grip.py).
     # Elliptic cones with impratio > 1 make friction stiffer than the normal
     # direction. Physics version 3 runs pyramidal at 1; see docs/simulation.md.
     friction_cone: str = "pyramidal"
@@ -113,6 +113,12 @@ class CellPhysics:
 
     # --- grasping during crumpling ------------------------------------------
     grasp_solref_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.friction_cone not in ("pyramidal", "elliptic"):
+            raise ValueError(f"friction_cone {self.friction_cone!r}: choose pyramidal or elliptic")
+        if not self.impratio >= 1.0:
+            raise ValueError(f"impratio {self.impratio}: give 1 or more (friction at least as stiff as the normal)")
 
     def garment_mass_kg(self, area_m2: float) -> float:
         return self.areal_density_kg_m2 * area_m2

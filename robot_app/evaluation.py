@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mock_hardware.physics import PHYSICS_VERSION
+from mock_hardware.physics import PHYSICS_VERSION, CellPhysics, physics_with
 from policies.store import recorded_physics_version
 from policies.splits import EVAL_SEED_START, check_split
 
@@ -71,9 +71,7 @@ class EvalConfig:
         except ValueError as exc:
             raise ConfigError(f"--physics: {exc}") from None
 
-    def physics(self):
-        from mock_hardware.physics import physics_with
-
+    def physics(self) -> CellPhysics:
         return physics_with(self.physics_changes.split())
 
     def scene_jobs(self) -> list[tuple[str, str, int]]:

@@ -16,6 +16,10 @@ def test_physics_with_changes_the_named_fields_and_refuses_unknown_ones():
         physics_with(["tip_fricton=2"])
     with pytest.raises(ValueError, match="KEY=VALUE"):
         physics_with(["impratio"])
+    with pytest.raises(ValueError, match="choose pyramidal or elliptic"):
+        physics_with(["friction_cone=round"])
+    with pytest.raises(ValueError, match="give 1 or more"):
+        physics_with(["impratio=0.5"])
 
 
 def test_todays_cell_keeps_pyramidal_cones_and_a_change_reaches_the_model():
