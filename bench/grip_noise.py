@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.gain_noise import nudged
-from bench.report import print_and_keep
+from bench.report import add_physics_argument, print_and_keep
 from calibration.table_mapping import TableMapper
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.drivers import MockCamera
@@ -28,12 +28,6 @@ from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
 from robot_app.oracle import OracleArm, Outcome, PullTrier
 from robot_app.sim_setup import make_sim_cell
-
-
-def mean_edge_length_m(cell: SimCell) -> float:
-    """Mean length of the garment mesh's edges, flat."""
-    edges, flat = cell.mesh.edges, cell.mesh.vertices_m
-    return float(np.linalg.norm(flat[edges[:, 0]] - flat[edges[:, 1]], axis=1).mean())
 
 
 def grip(cell: SimCell, before_xyz: np.ndarray, outcome: Outcome) -> tuple[int, float]:
@@ -76,7 +70,7 @@ def scene_rows(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heur
                 cell.restore(before_state)
             if len(row) >= 3:
                 rows.append(np.array(row, dtype=float))
-        return rows, mean_edge_length_m(cell)
+        return rows, cell.mesh.mean_edge_m
     except SimulationError:
         return None
     finally:
@@ -88,8 +82,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=4)
     parser.add_argument("--first-seed", type=int, default=3_000_000)
     parser.add_argument("--nudges", type=int, default=6)
-    parser.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="CellPhysics fields to change, crumples included, e.g. friction_cone=elliptic impratio=10")
+    add_physics_argument(parser, "friction_cone=elliptic impratio=10 (crumples included)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     physics = physics_with(args.physics)

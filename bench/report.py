@@ -11,3 +11,9 @@ def print_and_keep(summary: list[str], out: Path | None, command: str, lines: li
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(f"$ {command}\n" + "\n".join([*lines, *summary]) + "\n")
+
+
+def add_physics_argument(parser, example: str = "friction_cone=elliptic impratio=10") -> None:
+    """``--physics KEY=VALUE ...``: CellPhysics fields to change (mock_hardware/physics.py physics_with)."""
+    parser.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
+                        help=f"CellPhysics fields to change, e.g. {example}")

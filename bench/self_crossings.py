@@ -10,22 +10,21 @@ crease of the coarse mesh folded past itself, counted apart.
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from bench.report import add_physics_argument
 from bench.sim import random_pull_on_garment
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import catalogue_outline
 from mock_hardware.intersections import LAYER_MIN_HOPS, crossing_separations, hop_distances
-from mock_hardware.physics import DEFAULT_PHYSICS
+from mock_hardware.physics import physics_with
 from mock_hardware.pull import sim_pull
 
 
@@ -42,14 +41,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--first-seed", type=int, default=1)
     parser.add_argument("--pulls", type=int, default=10)
-    parser.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="CellPhysics fields to change for a probe, e.g. flex_radius_m=0.005; "
-                             "fine_timesteps_s=() turns the reruns at finer steps off")
+    add_physics_argument(parser, "flex_radius_m=0.005; fine_timesteps_s=() turns the reruns at finer steps off")
     parser.add_argument("--pull-timestep", type=float, default=None, metavar="S",
                         help="step the pulls (not the crumples) at this timestep")
     args = parser.parse_args()
-    changes = {k: ast.literal_eval(v) for k, v in (item.split("=", 1) for item in args.physics)}
-    cell = SimCell(catalogue_outline(args.garment), physics=replace(DEFAULT_PHYSICS, **changes))
+    changes = " ".join(args.physics)
+    cell = SimCell(catalogue_outline(args.garment), physics=physics_with(args.physics))
     hops = hop_distances(cell.triangles, len(cell.vertices))
     rng = np.random.default_rng(0)
     after_crumple, crumpled_coverage, added, gains, pulls, blown = [], [], [], [], 0, 0

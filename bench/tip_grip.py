@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.report import print_and_keep
+from bench.report import add_physics_argument, print_and_keep
 from mock_hardware.cell import SimCell
 from mock_hardware.physics import physics_with
 from mock_hardware.pull import SimPullConfig, sim_pull
@@ -47,15 +47,12 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=13)
     parser.add_argument("--slide-cm", type=float, default=5.0)
     parser.add_argument("--vertices", type=int, default=400)
-    parser.add_argument("--physics", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="CellPhysics fields to change, e.g. friction_cone=elliptic impratio=10")
+    add_physics_argument(parser)
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     physics = physics_with(args.physics)
     cell = SimCell(garment_outline("towel", None, 0, SimCameraConfig()), physics=physics,
                    target_vertices=args.vertices)
-    edges, flat = cell.mesh.edges, cell.mesh.vertices_m
-    edge_cm = 100 * float(np.linalg.norm(flat[edges[:, 0]] - flat[edges[:, 1]], axis=1).mean())
     starts = np.linspace(-0.03, 0.03, args.starts)
     t0 = time.perf_counter()
     rows = follow_fractions(cell, starts, args.slide_cm / 100)
@@ -64,7 +61,7 @@ def main() -> None:
              f"tip slid {100 * slid:.2f} cm" for x, (near, whole, slid) in zip(starts, rows)]
     near = np.array([r[0] for r in rows])
     summary = [
-        f"flat towel, {len(cell.vertices)} vertices (mean edge {edge_cm:.2f} cm), tip radius "
+        f"flat towel, {len(cell.vertices)} vertices (mean edge {100 * cell.mesh.mean_edge_m:.2f} cm), tip radius "
         f"{100 * physics.tip_radius_m:.0f} cm, {args.starts} presses over 6 cm, {args.slide_cm:g} cm slides; "
         f"physics changes: {' '.join(args.physics) or 'none'}",
         f"cloth under the tip followed the slide by: mean {near.mean():.2f}, min {near.min():.2f}, max {near.max():.2f}",

@@ -47,6 +47,12 @@ class GarmentMesh:
         e = np.concatenate([self.triangles[:, [0, 1]], self.triangles[:, [1, 2]], self.triangles[:, [2, 0]]])
         return np.unique(np.sort(e, axis=1), axis=0)
 
+    @property
+    def mean_edge_m(self) -> float:
+        """Mean edge length of the flat mesh: how far apart the cloth's vertices lie."""
+        e = self.edges
+        return float(np.linalg.norm(self.vertices_m[e[:, 0]] - self.vertices_m[e[:, 1]], axis=1).mean())
+
 
 def _drop_collinear(polygon: np.ndarray, tol_deg: float = 1e-3) -> np.ndarray:
     """The outline without vertices where it runs straight on (they would make short edges)."""
