@@ -19,15 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from bench.report import print_and_keep
-from calibration.table_mapping import TableMapper
+from bench.scene import fresh_crumple
 from drivers.types import PullAction
 from mock_hardware.cell import SimulationError
-from mock_hardware.drivers import MockCamera
 from policies.action_field import ActionFieldPolicy
 from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
-from robot_app.oracle import OracleArm, PullTrier
-from robot_app.sim_setup import make_sim_cell
 
 
 def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float, scale: float = 1.0) -> PullAction:
@@ -42,27 +39,21 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
                 ) -> list[list[float]] | None:
     """Per candidate pull: its gain as given, then its nudges' gains (None if the crumple diverged)."""
     try:
-        cell = make_sim_cell("long_sleeve", None, "hard", seed)
+        with fresh_crumple(seed) as scene:
+            frame, mask = scene.frame, scene.mask
+            pixel_px = scene.camera.intrinsics.width / PolicyImageSpec(128, 96).width  # one policy pixel, camera px
+            pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
+            trier = scene.trier()
+            rng = np.random.default_rng([seed, 5])
+            out = []
+            for pull in pulls:
+                tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
+                outcomes = trier.try_all([(a, 0) for a in tries])
+                if len(outcomes) == len(tries):
+                    out.append([o.coverage_delta for o in outcomes])
+            return out
     except SimulationError:
         return None
-    camera = MockCamera(cell)
-    try:
-        frame, mask = camera.capture(), camera.ground_truth_mask()
-        pixel_px = camera.intrinsics.width / PolicyImageSpec(128, 96).width  # one policy pixel in the camera image
-        pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
-        trier = PullTrier(cell, OracleArm(cell), TableMapper(camera.intrinsics, camera.T_base_camera), 3.0)
-        rng = np.random.default_rng([seed, 5])
-        out = []
-        for pull in pulls:
-            tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
-            outcomes = trier.try_all([(a, 0) for a in tries])
-            if len(outcomes) == len(tries):
-                out.append([o.coverage_delta for o in outcomes])
-        return out
-    except SimulationError:
-        return None
-    finally:
-        camera.disconnect()
 
 
 def main() -> None:

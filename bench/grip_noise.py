@@ -19,15 +19,13 @@ import numpy as np
 
 from bench.gain_noise import nudged
 from bench.report import add_physics_argument, print_and_keep
-from calibration.table_mapping import TableMapper
+from bench.scene import fresh_crumple
 from mock_hardware.cell import SimCell, SimulationError
-from mock_hardware.drivers import MockCamera
 from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics, physics_with
 from policies.action_field import ActionFieldPolicy
 from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
-from robot_app.oracle import OracleArm, Outcome, PullTrier
-from robot_app.sim_setup import make_sim_cell
+from robot_app.oracle import Outcome
 
 
 def grip(cell: SimCell, before_xyz: np.ndarray, outcome: Outcome) -> tuple[int, float]:
@@ -45,36 +43,30 @@ def scene_rows(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heur
                physics: CellPhysics = DEFAULT_PHYSICS) -> tuple[list[np.ndarray], float] | None:
     """Per candidate pull: an array (tries, 4) of gain, dragged vertices, lead, refined; the mesh's edge length."""
     try:
-        cell = make_sim_cell("long_sleeve", None, "hard", seed, physics=physics)
+        with fresh_crumple(seed, physics=physics) as scene:
+            cell, frame, mask = scene.cell, scene.frame, scene.mask
+            pixel_px = scene.camera.intrinsics.width / PolicyImageSpec(128, 96).width
+            pulls = field.act(frame, mask, k=2).candidates[:2] + heuristic.act(frame, mask, k=2).candidates[:2]
+            trier = scene.trier()
+            rng = np.random.default_rng([seed, 7])
+            before_state = cell.snapshot()
+            before_xyz = cell.vertices.copy()
+            rows = []
+            for pull in pulls:
+                tries = [pull] + [nudged(pull, rng, pixel_px, 0.1) for _ in range(nudges)]
+                row = []
+                for action in tries:
+                    reruns = cell.fine_reruns
+                    outcome = trier.try_all([(action, 0)])
+                    refined = float(cell.fine_reruns > reruns)  # ran again at a finer step (refine.py)
+                    if outcome:
+                        row.append((outcome[0].coverage_delta, *grip(cell, before_xyz, outcome[0]), refined))
+                    cell.restore(before_state)
+                if len(row) >= 3:
+                    rows.append(np.array(row, dtype=float))
+            return rows, cell.mesh.mean_edge_m
     except SimulationError:
         return None
-    camera = MockCamera(cell)
-    try:
-        frame, mask = camera.capture(), camera.ground_truth_mask()
-        pixel_px = camera.intrinsics.width / PolicyImageSpec(128, 96).width
-        pulls = field.act(frame, mask, k=2).candidates[:2] + heuristic.act(frame, mask, k=2).candidates[:2]
-        trier = PullTrier(cell, OracleArm(cell), TableMapper(camera.intrinsics, camera.T_base_camera), 3.0)
-        rng = np.random.default_rng([seed, 7])
-        before_state = cell.snapshot()
-        before_xyz = cell.vertices.copy()
-        rows = []
-        for pull in pulls:
-            tries = [pull] + [nudged(pull, rng, pixel_px, 0.1) for _ in range(nudges)]
-            row = []
-            for action in tries:
-                reruns = cell.fine_reruns
-                outcome = trier.try_all([(action, 0)])
-                refined = float(cell.fine_reruns > reruns)  # ran again at a finer step (refine.py)
-                if outcome:
-                    row.append((outcome[0].coverage_delta, *grip(cell, before_xyz, outcome[0]), refined))
-                cell.restore(before_state)
-            if len(row) >= 3:
-                rows.append(np.array(row, dtype=float))
-        return rows, cell.mesh.mean_edge_m
-    except SimulationError:
-        return None
-    finally:
-        camera.disconnect()
 
 
 def main() -> None:

@@ -20,15 +20,13 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from calibration.table_mapping import TableMapper
 from mock_hardware.cell import SimulationError
-from mock_hardware.drivers import MockCamera
 from bench.report import print_and_keep
+from bench.scene import fresh_crumple
 from policies.action_field import ActionFieldPolicy
 from policies.heuristic import HeuristicPolicy
 from policies.spatial_action_map import load_sam_checkpoint
-from robot_app.oracle import OracleArm, OracleConfig, Proposer, PullTrier, camera_d_range_px, in_view_coverage
-from robot_app.sim_setup import make_sim_cell
+from robot_app.oracle import OracleConfig, Proposer, camera_d_range_px, in_view_coverage
 
 GROUPS = ("stack arg-max", "stack top 5", "store-like proposals")
 
@@ -36,37 +34,30 @@ GROUPS = ("stack arg-max", "stack top 5", "store-like proposals")
 def scene_rows(seed: int, sam, field, heuristic) -> dict[str, list[tuple[float, float]]] | None:
     """(predicted value / score_scale, true gain) of each group's pulls on one fresh crumple."""
     try:
-        cell = make_sim_cell("long_sleeve", None, "hard", seed)
+        with fresh_crumple(seed) as scene:
+            frame, mask = scene.frame, scene.mask
+            stack_pulls = sam.act(frame, mask, k=5).candidates
+            proposer = Proposer(OracleConfig(candidates=12, from_action_field=4, from_heuristic=2), field, heuristic,
+                                camera_d_range_px(scene.cell))
+            proposer.reseed(seed)
+            proposals = [a for a, _ in proposer.proposals(frame, mask)]
+            predicted = list(sam.values_of(frame, proposals))
+            trier = scene.trier(in_view_coverage(scene.cell, scene.camera.ground_truth_mask))
+            tried = trier.try_all([(a, i) for i, a in enumerate(stack_pulls + proposals)])
     except SimulationError:
         return None
-    camera = MockCamera(cell)
-    try:
-        frame, mask = camera.capture(), camera.ground_truth_mask()
-        stack_pulls = sam.act(frame, mask, k=5).candidates
-        proposer = Proposer(OracleConfig(candidates=12, from_action_field=4, from_heuristic=2), field, heuristic,
-                            camera_d_range_px(cell))
-        proposer.reseed(seed)
-        proposals = [a for a, _ in proposer.proposals(frame, mask)]
-        predicted = list(sam.values_of(frame, proposals))
-        trier = PullTrier(cell, OracleArm(cell), TableMapper(camera.intrinsics, camera.T_base_camera), 3.0,
-                          in_view_coverage(cell, camera.ground_truth_mask))
-        tried = trier.try_all([(a, i) for i, a in enumerate(stack_pulls + proposals)])
-        values = [a.score for a in stack_pulls] + predicted
-        rows: dict[str, list[tuple[float, float]]] = {g: [] for g in GROUPS}
-        for outcome in tried:
-            i = outcome.proposer  # index into stack_pulls + proposals
-            pair = (values[i] / 10.0, outcome.gain)  # values are in label units x score_scale (10)
-            if i == 0:
-                rows["stack arg-max"].append(pair)
-            if i < len(stack_pulls):
-                rows["stack top 5"].append(pair)
-            else:
-                rows["store-like proposals"].append(pair)
-        return rows
-    except SimulationError:
-        return None
-    finally:
-        camera.disconnect()
+    values = [a.score for a in stack_pulls] + predicted
+    rows: dict[str, list[tuple[float, float]]] = {g: [] for g in GROUPS}
+    for outcome in tried:
+        i = outcome.proposer  # index into stack_pulls + proposals
+        pair = (values[i] / 10.0, outcome.gain)  # values are in label units x score_scale (10)
+        if i == 0:
+            rows["stack arg-max"].append(pair)
+        if i < len(stack_pulls):
+            rows["stack top 5"].append(pair)
+        else:
+            rows["store-like proposals"].append(pair)
+    return rows
 
 
 def main() -> None:
