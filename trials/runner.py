@@ -309,5 +309,6 @@ class TrialRunner:
                 entry["pull"] = {"contact_made": result.contact_made, "completed": result.completed,
                                  "distance_slid_m": result.distance_slid_m, "max_force_n": result.max_force_n,
                                  "stop_reason": result.stop_reason}
-        record.write("step", **entry)
+        # The recording first: a kill between the two then leaves the record no step the recording lacks.
         log.flush()
+        record.write("step", **entry)
