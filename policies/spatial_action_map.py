@@ -45,6 +45,13 @@ class StackConfig:
     zoom_out: bool = True
 
     @classmethod
+    def from_checkpoint(cls, stack: dict) -> "StackConfig":
+        """The stack a checkpoint's ``extra["stack"]`` records; one that records none predates zoom_out."""
+        if not stack:
+            return cls(zoom_out=False)
+        return cls(stack["rotations"], tuple(stack["scales"]), stack["base_distance_px"], stack.get("zoom_out", False))
+
+    @classmethod
     def cloth_funnels(cls) -> "StackConfig":
         return cls()
 
@@ -237,8 +244,5 @@ def load_sam_checkpoint(path: Path, backend: str = "torch") -> SpatialActionMapP
     from policies.checkpoint import load_checkpoint
 
     net, payload = load_checkpoint(path, kind="spatial_action_map")
-    stack = payload["extra"].get("stack", {})
-    # A checkpoint that does not say how its copies were scaled predates zoom_out (StackConfig).
-    config = (StackConfig(stack["rotations"], tuple(stack["scales"]), stack["base_distance_px"],
-                          stack.get("zoom_out", False)) if stack else StackConfig(zoom_out=False))
+    config = StackConfig.from_checkpoint(payload["extra"].get("stack", {}))
     return SpatialActionMapPolicy(net, config, backend=backend, checkpoint=path)

@@ -481,7 +481,7 @@ def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
+def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[str, float]:
     training = optimizer is not None
     net.train(training)
     sums: dict[str, float] = {}
@@ -502,7 +502,7 @@ def _epoch(net, data, idx, config, optimizer, rng) -> dict[str, float]:
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
             if not field:
-                terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], StackConfig(),
+                terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], stack,
                                                 config.loss.lambda_b)
             else:
                 out = net(b["rgb"])
@@ -553,8 +553,11 @@ def train(
     history: list[dict] = []
     start_epoch = 0
     started_from = str(init_from) if init_from is not None else None
+    stack = StackConfig()  # the spatial action map's copies; a resumed run keeps the ones it began with
     if resume and last.exists():
         net, payload = load_checkpoint(last, kind=config.model)
+        if not network_spec(config.model).pixel_field:
+            stack = StackConfig.from_checkpoint(payload["extra"].get("stack", {}))
         history = payload["extra"].get("history", [])
         start_epoch = int(payload["extra"].get("epoch", 0))
         started_from = payload["extra"].get("init_from")  # what the run began from, not this call's option
@@ -601,8 +604,8 @@ def train(
         lr = epoch_lr(config, epoch)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        tr = _epoch(net, data, data.train_idx, config, optimizer, rng)
-        va = _epoch(net, data, data.val_idx, config, None, rng) if len(data.val_idx) else {}
+        tr = _epoch(net, data, data.train_idx, config, optimizer, rng, stack)
+        va = _epoch(net, data, data.val_idx, config, None, rng, stack) if len(data.val_idx) else {}
         row = {"epoch": epoch + 1, "seconds": time.perf_counter() - t0, "lr": lr,
                **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
         if len(rim_scenes):
@@ -617,7 +620,7 @@ def train(
                 row.update(val_rank_random_states=ranked.states, val_rank_random_within_001=ranked.within_001,
                            val_rank_random_chance=ranked.chance_within_001)
         history.append(row)
-        extra = {"epoch": epoch + 1, "history": history, "stack": asdict(StackConfig()), "train_config": _jsonable(asdict(config)),
+        extra = {"epoch": epoch + 1, "history": history, "stack": asdict(stack), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
                           "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
                           "seeds": int(len(np.unique(data.scene_seed[data.raw_scene]))),

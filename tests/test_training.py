@@ -338,6 +338,21 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         assert isinstance(load_sam_checkpoint(last), SpatialActionMapPolicy)
 
 
+def test_a_resumed_spatial_action_map_run_keeps_the_stack_it_began_with(synthetic_store, tmp_path):
+    config = TrainConfig(epochs=1, batch_size=8, threads=1, model="spatial_action_map")
+    last = train(synthetic_store, tmp_path / "run", config, progress=lambda _: None)
+    payload = torch.load(last, weights_only=False)
+    assert payload["extra"]["stack"]["zoom_out"] is True  # today's default
+    # A run begun before the zoom fix, with another rotation count: resuming must not switch it to today's.
+    payload["extra"]["stack"].update(zoom_out=False, rotations=8)
+    torch.save(payload, last)
+    train(synthetic_store, tmp_path / "run", TrainConfig(epochs=2, batch_size=8, threads=1, model="spatial_action_map"),
+          progress=lambda _: None)
+    resumed = torch.load(last, weights_only=False)["extra"]
+    assert resumed["epoch"] == 2 and resumed["stack"]["zoom_out"] is False and resumed["stack"]["rotations"] == 8
+    assert load_sam_checkpoint(last).stack.rotations == 8
+
+
 def test_fine_tuning_starts_from_the_given_weights_with_a_fresh_schedule(synthetic_store, tmp_path):
     from policies.network import ActionFieldNet, NetworkConfig
     from policies.checkpoint import save_checkpoint
