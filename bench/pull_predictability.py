@@ -22,7 +22,7 @@ import numpy as np
 
 from policies.heuristic import HeuristicPolicy
 from policies.store import PROPOSERS, DataStore
-from policies.train import held_out
+from policies.training_data import held_out
 
 FEATURES = ("radius", "outwardness", "length", "depth", "heuristic_score", "end_on_garment", "path_on_garment",
             "brightness")

@@ -22,7 +22,8 @@ import numpy as np
 
 from policies.checkpoint import load_checkpoint
 from policies.store import DataStore
-from policies.train import TrainingData, random_target_ranking, ranking, ranking_of
+from policies.ranking import random_target_ranking, ranking, ranking_of
+from policies.training_data import TrainingData
 from policies.train_config import load_train_config
 
 

@@ -146,7 +146,7 @@ def bench_backends(
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
     from bench.policy import decision_agreement
     from policies.store import PROPOSERS, DataStore
-    from policies.train import held_out
+    from policies.training_data import held_out
 
     opened = DataStore.open(store)
     scenes, samples = opened.read_scenes(), opened.read_samples()

@@ -245,7 +245,8 @@ def _tiny_alignment_store(path, with_targets=True):
 
 def test_shape_loss_trains_on_store_targets_and_needs_them(tmp_path):
     from policies.losses import LossWeights
-    from policies.train import TrainConfig, train
+    from policies.train import train
+    from policies.train_config import TrainConfig
 
     store = _tiny_alignment_store
     config = TrainConfig(epochs=1, batch_size=4, threads=1, label="iou_delta", loss=LossWeights(lambda_s=25.0),
@@ -290,7 +291,8 @@ def test_learned_alignment_policies_take_the_one_image_pass():
 def test_the_spatial_action_map_trains_on_the_iou_change_and_aligns_with_the_shipped_baseline(tmp_path):
     from policies.checkpoint import load_checkpoint
     from policies.registry import make_policy, task_checkpoint
-    from policies.train import TrainConfig, train
+    from policies.train import train
+    from policies.train_config import TrainConfig
 
     config = TrainConfig(model="spatial_action_map", epochs=1, batch_size=4, threads=1, label="iou_delta",
                          rotations=False, group_by_scene=False, val_fraction=0.3)

@@ -96,7 +96,7 @@ def _bank(seeds, categories, shape, variants):
 
 
 def _config(**kw):
-    from policies.train import PruneConfig, TrainConfig
+    from policies.train_config import PruneConfig, TrainConfig
 
     # Nothing pruned, so that every (pull, target) row can be checked.
     return TrainConfig(label="iou_delta", conditioned=True, target_variants=3, val_fraction=0.25, threads=1,
@@ -104,7 +104,7 @@ def _config(**kw):
 
 
 def test_each_pull_is_labelled_towards_each_target_from_the_masks_the_store_kept(tmp_path):
-    from policies.train import TrainingData
+    from policies.training_data import TrainingData
 
     store = _store_with_after_masks(tmp_path / "s")
     data = TrainingData(store, _config(), target_bank=_bank)
@@ -122,7 +122,7 @@ def test_each_pull_is_labelled_towards_each_target_from_the_masks_the_store_kept
 
 
 def test_the_target_turns_and_mirrors_with_the_scene_as_the_fourth_input_channel(tmp_path):
-    from policies.train import TrainingData
+    from policies.training_data import TrainingData
 
     data = TrainingData(_store_with_after_masks(tmp_path / "s"), _config(), target_bank=_bank)
     groups = data.groups(np.arange(len(data.label)))

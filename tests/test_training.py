@@ -17,7 +17,9 @@ from policies.checkpoint import load_checkpoint
 from robot_app.datagen import GenerationConfig, generate
 from policies.spatial_action_map import SpatialActionMapPolicy, load_sam_checkpoint
 from policies.store import DataStore, SceneRecord
-from policies.train import PruneConfig, TrainConfig, TrainingData, prune_indices, train
+from policies.train import train
+from policies.train_config import PruneConfig, TrainConfig
+from policies.training_data import TrainingData, prune_indices
 
 
 def _scene(seed: int, n: int, rng) -> SceneRecord:
@@ -54,7 +56,7 @@ def test_store_appends_scenes_with_no_samples_and_truncates_a_half_written_scene
 
 
 def test_held_out_scenes_stay_held_out_when_the_store_grows(tmp_path):
-    from policies.train import held_out
+    from policies.training_data import held_out
 
     seeds = np.arange(0, 400)
     first = held_out(seeds[:200], 0.1, 0)
@@ -508,7 +510,8 @@ def test_data_summary_counts_the_first_scenes_and_their_gains(synthetic_store):
 
 
 def test_a_data_fraction_keeps_whole_seeds_in_store_order():
-    from policies.train import TrainConfig, first_seeds
+    from policies.train_config import TrainConfig
+    from policies.training_data import first_seeds
 
     scene_seed = np.array([7, 7, 3, 9, 9, 9, 1])  # rows of a store: seed 7 has two states, seed 9 three
     samples = {"scene": np.array([0, 1, 1, 2, 3, 4, 5, 6]), "coverage_delta": np.arange(8.0)}
@@ -537,7 +540,7 @@ def test_the_model_card_names_the_inference_the_policy_runs(tmp_path, train_conf
 
 
 def test_a_ranking_never_chooses_a_pull_its_model_could_not_value():
-    from policies.train import ranking_of
+    from policies.ranking import ranking_of
 
     # The first pull, the best, lies outside every copy the model sees: the choice falls to the best valued one.
     r = ranking_of([(np.array([np.nan, 0.1, 0.2]), np.array([0.05, 0.0, 0.045])),
