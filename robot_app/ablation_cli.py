@@ -44,7 +44,8 @@ def shape_loss(
     from policies.train import train
     from policies.train_config import load_train_config
     from robot_app.datagen import scene_targets
-    from robot_app.evaluation import EvalConfig, evaluate, paired_final_coverage
+    from robot_app.evaluation import EvalConfig, evaluate
+    from robot_app.eval_summary import paired_final_coverage
     from robot_app.alignment_report import summarize_alignment, write_alignment_reports
 
     weights = _lambdas(lambdas)
@@ -155,7 +156,8 @@ def learning_curve(
     from policies.store import DataStore
     from policies.train import train
     from policies.train_config import load_train_config
-    from robot_app.evaluation import EvalConfig, evaluate, write_reports
+    from robot_app.evaluation import EvalConfig, evaluate
+    from robot_app.eval_summary import write_reports
     from robot_app.learning_curve import (CurvePoint, baseline_rows, finals, fractions_of, per_category, pooled,
                                           point_config, training_facts, write_curve)
 

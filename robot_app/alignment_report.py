@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.evaluation import EvalConfig, _mean_se, _ordered, coverage_at, plot_curves
+from robot_app.evaluation import EvalConfig
+from robot_app.eval_summary import _mean_se, _ordered, coverage_at, plot_curves
 
 # SPEC section 5: IoU after 10 / 36 actions (Cloth Funnels and the action field at 36 only).
 PAPER_ALIGNMENT = {

@@ -48,15 +48,8 @@ def eval_cmd(
     from mock_hardware.garments import CATEGORIES
     from policies.inference import resolve_backend
     from policies.registry import check_task, learned, length_scale_for
-    from robot_app.evaluation import (
-        EvalConfig,
-        checkpoint_path,
-        evaluate,
-        markdown_table,
-        read_results,
-        summarize,
-        write_reports,
-    )
+    from robot_app.evaluation import EvalConfig, checkpoint_path, evaluate, read_results
+    from robot_app.eval_summary import markdown_table, summarize, write_reports
     from robot_app.trial_setup import POLICIES, make_policy
 
     from trials.stopping import StopRule
@@ -127,7 +120,8 @@ def compare_cmd(
     import json
 
     from policies.store import recorded_physics_version
-    from robot_app.evaluation import paired_final_coverage, read_results
+    from robot_app.evaluation import read_results
+    from robot_app.eval_summary import paired_final_coverage
 
     sides = []
     for spec in (a, b):

@@ -8,7 +8,8 @@ import pytest
 
 from drivers.errors import ConfigError
 from mock_hardware.physics import PHYSICS_VERSION
-from robot_app.evaluation import RESULTS_NAME, EvalConfig, coverage_at, evaluate, read_results, summarize, write_reports
+from robot_app.evaluation import RESULTS_NAME, EvalConfig, evaluate, read_results
+from robot_app.eval_summary import coverage_at, summarize, write_reports
 
 
 def test_policies_share_each_scene_and_a_rerun_resumes(tmp_path):
@@ -143,7 +144,7 @@ def test_eval_writes_the_weights_it_used(tmp_path):
 
 
 def test_paper_tables_put_each_cell_where_the_paper_has_it():
-    from robot_app.evaluation import paper_tables
+    from robot_app.eval_summary import paper_tables
 
     rows = []
     for seed, cov in ((1, 0.6), (2, 0.8)):
@@ -183,7 +184,7 @@ def test_the_reports_cover_every_task_and_policy_the_folder_holds(tmp_path):
 
 
 def test_paired_differences_pair_scenes_by_seed_across_folders():
-    from robot_app.evaluation import paired_final_coverage
+    from robot_app.eval_summary import paired_final_coverage
 
     a = [{"policy": "x", "category": "tshirt", "difficulty": "hard", "seed": s, "coverages": [0.4, 0.5 + 0.01 * s]}
          for s in range(4)]
