@@ -193,9 +193,12 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
     small_mask = spec.resize_mask(mask)
     iou_now = iou(small_mask, target)
     iou_delta = []
-    for outcome in outcomes:  # the alignment label: one mask render a pull
-        cell.restore(outcome.after)
-        iou_delta.append(iou(spec.resize_mask(camera.ground_truth_mask()), target) - iou_now)
+    for outcome in outcomes:  # the alignment label, from the mask the trier drew after the pull
+        after = outcome.after_mask
+        if after is None:
+            cell.restore(outcome.after)
+            after = camera.ground_truth_mask()
+        iou_delta.append(iou(spec.resize_mask(after), target) - iou_now)
     cell.restore(now)
     return SceneRecord(
         rgb=spec.resize_rgb(rgb), mask=small_mask, seed=seed, category=CATEGORIES.index(plan.category),

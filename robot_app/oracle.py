@@ -60,9 +60,23 @@ class Outcome:
     command: PullCommand
     result: PullResult
     gain: float = 0.0  # change of the trier's objective: coverage, or IoU with an alignment target
+    after_mask: np.ndarray | None = None  # the simulator's garment mask after the pull, when the objective drew it
 
 
 Objective = Callable[[], float]
+
+
+class MaskObjective:
+    """An objective measured on the simulator's garment mask; it keeps the last mask it drew, so that a
+    tried pull's mask is drawn once (``Outcome.after_mask``)."""
+
+    def __init__(self, true_mask: Callable[[], np.ndarray], measure: Callable[[np.ndarray], float]) -> None:
+        self.true_mask, self.measure = true_mask, measure
+        self.last_mask: np.ndarray | None = None
+
+    def __call__(self) -> float:
+        self.last_mask = self.true_mask()
+        return self.measure(self.last_mask)
 
 
 class PullTrier:
@@ -92,7 +106,9 @@ class PullTrier:
                 continue
             coverage_delta = self.cell.coverage() - coverage_before
             gain = coverage_delta if self.objective is None else self.objective() - objective_before
-            outcomes.append(Outcome(action, proposer, coverage_delta, self.cell.snapshot(), command, result, gain))
+            after_mask = self.objective.last_mask if isinstance(self.objective, MaskObjective) else None
+            outcomes.append(Outcome(action, proposer, coverage_delta, self.cell.snapshot(), command, result, gain,
+                                    after_mask))
             self.cell.restore(before)
         return outcomes
 
@@ -188,7 +204,7 @@ def _same_command(a: PullCommand, b: PullCommand) -> bool:
             and abs(a.distance_m - b.distance_m) < 1e-9 and a.press_force_n == b.press_force_n)
 
 
-def in_view_coverage(cell: SimCell, true_mask: Callable[[], np.ndarray]) -> Objective:
+def in_view_coverage(cell: SimCell, true_mask: Callable[[], np.ndarray]) -> MaskObjective:
     """The garment's true area in the camera's view over its flat area, from the simulator's own mask.
 
     A trial scores coverage from the camera, so cloth slid out of view does not count; the cell's projected
@@ -197,7 +213,7 @@ def in_view_coverage(cell: SimCell, true_mask: Callable[[], np.ndarray]) -> Obje
     from trials.coverage import flat_area_px, mask_coverage_px
 
     flat_px = flat_area_px(cell.flat_area_m2, cell.camera.intrinsics(), cell.camera.height_m)
-    return lambda: mask_coverage_px(true_mask(), flat_px)
+    return MaskObjective(true_mask, lambda mask: mask_coverage_px(mask, flat_px))
 
 
 class OraclePolicy:
@@ -220,8 +236,7 @@ class OraclePolicy:
         """Rank by the true IoU with ``target_mask``; the proposers align too."""
         from policies.targets import iou
 
-        true_mask = self.true_mask
-        self.trier.objective = lambda: iou(true_mask(), target_mask)
+        self.trier.objective = MaskObjective(self.true_mask, lambda mask: iou(mask, target_mask))
         self.proposer.set_target(target_mask)
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:

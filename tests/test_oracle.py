@@ -35,6 +35,13 @@ def test_the_oracle_executes_the_best_pull_it_tried_and_that_pull_is_what_the_ph
     assert len(gains) >= 2 and gains == sorted(gains, reverse=True) and decision.action.score == gains[0]
     # Every try was put back (to 1e-3: after a step MuJoCo's body positions lag its joint positions by one step).
     assert cell.coverage() == pytest.approx(coverage_before, abs=1e-3)
+    # Each try keeps the mask its objective drew (the expert data's IoU label): the mask of the state it reached.
+    now = cell.snapshot()
+    for outcome in oracle.last_outcomes:
+        cell.restore(outcome.after)
+        redrawn = camera.ground_truth_mask()
+        assert outcome.after_mask is not None and (outcome.after_mask != redrawn).mean() < 1e-3
+    cell.restore(now)
     arm.pull(mapper.to_command(decision.action, 3.0))  # executed by restoring the tried outcome
     cached = cell.coverage()
     assert cached - coverage_before == pytest.approx(oracle.last_outcomes[0].coverage_delta, abs=1e-3)
