@@ -7,15 +7,13 @@ keeps its last value, as coverage does in the smoothing tables.
 
 from __future__ import annotations
 
-import csv
-import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from robot_app.evaluation import EvalConfig
-from robot_app.eval_summary import _mean_se, _ordered, coverage_at, plot_curves
+from robot_app.eval_summary import _mean_se, _ordered, cells_of, coverage_at, write_summary_files
 
 # SPEC section 5: IoU after 10 / 36 actions (Cloth Funnels and the action field at 36 only).
 PAPER_ALIGNMENT = {
@@ -48,25 +46,18 @@ class AlignmentSummary:
 
 
 def summarize_alignment(rows: list[dict], config: EvalConfig) -> list[AlignmentSummary]:
-    policies = _ordered(config.policies, (r["policy"] for r in rows))
-    tasks = _ordered(((c, d) for c in config.categories for d in config.difficulties),
-                     ((r["category"], r["difficulty"]) for r in rows))
     out = []
-    for policy in policies:
-        for category, difficulty in tasks:
-            mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
-            if not mine:
-                continue
-            ok = [r for r in mine if "ious" in r]
-            early, early_se = _mean_se([coverage_at(r["ious"], EARLY) for r in ok])
-            late, late_se = _mean_se([coverage_at(r["ious"], LATE) for r in ok])
-            initial, _ = _mean_se([r["ious"][0] for r in ok])
-            coverage, _ = _mean_se([r["coverages"][-1] for r in ok])
-            times = [t for r in ok for t in r["decision_ms"]]
-            curve = [float(np.mean([coverage_at(r["ious"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
-            out.append(AlignmentSummary(policy, category, difficulty, len(ok), initial, early, early_se, late, late_se,
-                                        coverage, float(np.mean(times)) if times else float("nan"),
-                                        len(mine) - len(ok), curve))
+    for (policy, category, difficulty), mine in cells_of(rows, config):
+        ok = [r for r in mine if "ious" in r]
+        early, early_se = _mean_se([coverage_at(r["ious"], EARLY) for r in ok])
+        late, late_se = _mean_se([coverage_at(r["ious"], LATE) for r in ok])
+        initial, _ = _mean_se([r["ious"][0] for r in ok])
+        coverage, _ = _mean_se([r["coverages"][-1] for r in ok])
+        times = [t for r in ok for t in r["decision_ms"]]
+        curve = [float(np.mean([coverage_at(r["ious"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
+        out.append(AlignmentSummary(policy, category, difficulty, len(ok), initial, early, early_se, late, late_se,
+                                    coverage, float(np.mean(times)) if times else float("nan"),
+                                    len(mine) - len(ok), curve))
     return out
 
 
@@ -105,20 +96,13 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
 
 
 def write_alignment_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]:
-    out = Path(out)
     summaries = summarize_alignment(rows, config)
-    md = out / "results.md"
-    md.write_text(alignment_table(summaries, config) + "\n")
-    (out / "results.json").write_text(json.dumps([asdict(s) for s in summaries], indent=2))
-    with (out / "results.csv").open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["policy", "category", "difficulty", "n", "initial_iou", f"iou_{EARLY}", f"iou_{EARLY}_se",
-                         f"iou_{LATE}", f"iou_{LATE}_se", "final_coverage", "decision_ms", "errors"])
-        for s in summaries:
-            writer.writerow([s.policy, s.category, s.difficulty, s.n, f"{s.initial_iou:.4f}", f"{s.iou_early:.4f}",
-                             f"{s.iou_early_se:.4f}", f"{s.iou_late:.4f}", f"{s.iou_late_se:.4f}",
-                             f"{s.final_coverage:.4f}", f"{s.decision_ms:.2f}", s.errors])
-    plot = out / "iou_vs_step.png"
-    plot_curves(summaries, plot, "mean IoU with the target", "alignment: ")
-    return [md, out / "results.csv", out / "results.json", plot]
+    columns = ["policy", "category", "difficulty", "n", "initial_iou", f"iou_{EARLY}", f"iou_{EARLY}_se",
+               f"iou_{LATE}", f"iou_{LATE}_se", "final_coverage", "decision_ms", "errors"]
+    def row(s) -> list:
+        return [s.policy, s.category, s.difficulty, s.n, f"{s.initial_iou:.4f}", f"{s.iou_early:.4f}",
+                f"{s.iou_early_se:.4f}", f"{s.iou_late:.4f}", f"{s.iou_late_se:.4f}", f"{s.final_coverage:.4f}",
+                f"{s.decision_ms:.2f}", s.errors]
+    return write_summary_files(Path(out), summaries, {"results.md": alignment_table(summaries, config)}, columns, row,
+                               "iou_vs_step.png", "mean IoU with the target", "alignment: ")
 

@@ -4,9 +4,10 @@ among them), CSV and JSON, coverage-per-step curves, and paired differences betw
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,29 +47,35 @@ def _ordered(named: Iterable, found: Iterable) -> list:
     return list(dict.fromkeys([*named, *found]))
 
 
+def cells_of(rows: list[dict], config: EvalConfig) -> Iterator[tuple[tuple[str, str, str], list[dict]]]:
+    """Each (policy, category, difficulty) that ``rows`` hold, with its rows: the ones ``config`` names first,
+    in its order, then what earlier runs of the folder added."""
+    policies = _ordered(config.policies, (r["policy"] for r in rows))
+    tasks = _ordered(((c, d) for c in config.categories for d in config.difficulties),
+                     ((r["category"], r["difficulty"]) for r in rows))
+    for policy in policies:
+        for category, difficulty in tasks:
+            mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
+            if mine:
+                yield (policy, category, difficulty), mine
+
+
 def summarize(rows: list[dict], config: EvalConfig) -> list[CellSummary]:
     """Every policy and task in ``rows``: those ``config`` names first, then what earlier runs of the folder added.
 
     A folder only ever holds results of one set of outcome settings
     (``check_resumable``), so runs that added other tasks or policies compare.
     """
-    policies = _ordered(config.policies, (r["policy"] for r in rows))
-    tasks = _ordered(((c, d) for c in config.categories for d in config.difficulties),
-                     ((r["category"], r["difficulty"]) for r in rows))
     out = []
-    for policy in policies:
-        for category, difficulty in tasks:
-            mine = [r for r in rows if (r["policy"], r["category"], r["difficulty"]) == (policy, category, difficulty)]
-            ok = [r for r in mine if "coverages" in r]
-            if not mine:
-                continue
-            a3, a3_se = _mean_se([coverage_at(r["coverages"], 3) for r in ok])
-            fin, fin_se = _mean_se([r["coverages"][-1] for r in ok])
-            init, _ = _mean_se([r["coverages"][0] for r in ok])
-            times = [t for r in ok for t in r["decision_ms"]]
-            curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
-            out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
-                                   float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
+    for (policy, category, difficulty), mine in cells_of(rows, config):
+        ok = [r for r in mine if "coverages" in r]
+        a3, a3_se = _mean_se([coverage_at(r["coverages"], 3) for r in ok])
+        fin, fin_se = _mean_se([r["coverages"][-1] for r in ok])
+        init, _ = _mean_se([r["coverages"][0] for r in ok])
+        times = [t for r in ok for t in r["decision_ms"]]
+        curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
+        out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
+                               float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
     return out
 
 
@@ -160,25 +167,33 @@ def paper_tables(summaries: list[CellSummary], config: EvalConfig) -> str:
 
 
 def write_reports(out: Path, rows: list[dict], config: EvalConfig) -> list[Path]:
+    summaries = summarize(rows, config)
+    columns = ["policy", "category", "difficulty", "n", "initial", "after_3", "after_3_se", "final", "final_se",
+               "decision_ms", "errors"]
+    def row(s: CellSummary) -> list:
+        return [s.policy, s.category, s.difficulty, s.n, f"{s.initial:.4f}", f"{s.after_3:.4f}", f"{s.after_3_se:.4f}",
+                f"{s.final:.4f}", f"{s.final_se:.4f}", f"{s.decision_ms:.2f}", s.errors]
+    tables = {"results.md": markdown_table(summaries, config), "paper_tables.md": paper_tables(summaries, config)}
+    return write_summary_files(Path(out), summaries, tables, columns, row, "coverage_vs_step.png", "mean coverage")
+
+
+def write_summary_files(out: Path, summaries: list, tables: dict[str, str], columns: list[str],
+                        row: Callable[[Any], list], plot_name: str, ylabel: str, title: str = "") -> list[Path]:
+    """An evaluation folder's reports: each Markdown table, the summaries as JSON and as CSV (``columns``, one
+    ``row`` a summary), and the curves; returns their paths in that order."""
     import csv
 
-    out = Path(out)
-    summaries = summarize(rows, config)
-    md = out / "results.md"
-    md.write_text(markdown_table(summaries, config) + "\n")
-    tables = out / "paper_tables.md"
-    tables.write_text(paper_tables(summaries, config) + "\n")
+    paths = []
+    for name, text in tables.items():
+        (out / name).write_text(text + "\n")
+        paths.append(out / name)
     (out / "results.json").write_text(json.dumps([asdict(s) for s in summaries], indent=2))
     with (out / "results.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["policy", "category", "difficulty", "n", "initial", "after_3", "after_3_se", "final", "final_se",
-                         "decision_ms", "errors"])
-        for s in summaries:
-            writer.writerow([s.policy, s.category, s.difficulty, s.n, f"{s.initial:.4f}", f"{s.after_3:.4f}",
-                             f"{s.after_3_se:.4f}", f"{s.final:.4f}", f"{s.final_se:.4f}", f"{s.decision_ms:.2f}", s.errors])
-    plot = out / "coverage_vs_step.png"
-    plot_curves(summaries, plot, "mean coverage")
-    return [md, tables, out / "results.csv", out / "results.json", plot]
+        writer.writerow(columns)
+        writer.writerows(row(s) for s in summaries)
+    plot_curves(summaries, out / plot_name, ylabel, title)
+    return [*paths, out / "results.csv", out / "results.json", out / plot_name]
 
 
 def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> None:
