@@ -20,19 +20,11 @@ import numpy as np
 
 from bench.report import print_and_keep
 from bench.scene import fresh_crumple
-from drivers.types import PullAction
 from mock_hardware.cell import SimulationError
 from policies.action_field import ActionFieldPolicy
 from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
-
-
-def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float, scale: float = 1.0) -> PullAction:
-    """At most ``scale`` policy pixels of start, 3 x ``scale`` degrees and 3 x ``scale`` % of length away."""
-    step = scale * pixel_px
-    return PullAction(action.x_px + rng.uniform(-step, step), action.y_px + rng.uniform(-step, step),
-                      action.theta_rad + np.radians(rng.uniform(-3.0, 3.0) * scale),
-                      action.distance_px * (1.0 + rng.uniform(-0.03, 0.03) * scale), action.score)
+from robot_app.oracle import nudged
 
 
 def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy, scale: float = 1.0

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.gain_noise import nudged
+from robot_app.oracle import nudged
 from bench.report import add_physics_argument, print_and_keep
 from bench.scene import fresh_crumple
 from mock_hardware.cell import SimCell, SimulationError

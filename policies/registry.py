@@ -36,6 +36,9 @@ POLICY_KINDS: tuple[PolicyKind, ...] = (
     PolicyKind("random", None, "a random garment pixel, direction and length"),
     PolicyKind("oracle", "action_field", "best of 16 pulls tried on the simulator (simulated cell only)",
                simulated_only=True),
+    PolicyKind("oracle_expected", "action_field", "the oracle's 16 pulls ranked by the mean gain of 3 nudged copies "
+               "each, executed as given: what knowing a pull's expected gain is worth (simulated cell only)",
+               simulated_only=True),
 )
 
 

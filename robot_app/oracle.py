@@ -31,6 +31,10 @@ from policies.geometry import PolicyImageSpec
 from policies.store import PROPOSERS
 
 
+# Nudged copies a candidate's expected gain is the mean of, for the ``oracle_expected`` policy.
+EXPECTED_GAIN_NUDGES = 3
+
+
 @dataclass(frozen=True)
 class OracleConfig:
     candidates: int = 16  # K pulls tried a step
@@ -39,8 +43,14 @@ class OracleConfig:
     # The rest are uniform: a garment pixel, a direction, a length in the action field's range.
     press_force_n: float = DEFAULT_PRESS_FORCE_N
     seed: int = 0
+    # 0: rank the candidates by the gain each reached. N > 0: by the mean gain of N nudged copies of each (start
+    # within one policy pixel, direction 3 degrees, length 3 %), then execute the pull as given: what knowing
+    # each pull's expected gain is worth, without choosing on the noise of the one outcome that is executed.
+    nudges: int = 0
 
     def __post_init__(self) -> None:
+        if self.nudges < 0:
+            raise ConfigError(f"the oracle's nudges per candidate must be 0 or more, not {self.nudges}")
         if self.candidates < 1:
             raise ConfigError(f"the oracle needs at least one candidate a step, not {self.candidates}")
         if min(self.from_action_field, self.from_heuristic) < 0 or \
@@ -122,6 +132,15 @@ def random_proposals(mask: np.ndarray, count: int, d_range_px: tuple[float, floa
     picks = rng.integers(len(xs), size=count)
     return [PullAction(float(xs[i] + rng.uniform(-0.5, 0.5)), float(ys[i] + rng.uniform(-0.5, 0.5)),
                        float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(*d_range_px)), 0.0) for i in picks]
+
+
+def nudged(action: PullAction, rng: np.random.Generator, pixel_px: float, scale: float = 1.0) -> PullAction:
+    """At most ``scale`` policy pixels (``pixel_px`` camera pixels each) of start, 3 x ``scale`` degrees and
+    3 x ``scale`` % of length away: a pull no policy image tells from ``action``."""
+    step = scale * pixel_px
+    return PullAction(action.x_px + rng.uniform(-step, step), action.y_px + rng.uniform(-step, step),
+                      action.theta_rad + np.radians(rng.uniform(-3.0, 3.0) * scale),
+                      action.distance_px * (1.0 + rng.uniform(-0.03, 0.03) * scale), action.score)
 
 
 def clipped(action: PullAction, d_range_px: tuple[float, float]) -> PullAction:
@@ -220,13 +239,13 @@ class OraclePolicy:
     """Best of K tried pulls (``OracleConfig``), ranked by the true coverage each one reaches in the
     camera's view, or, once given an alignment target, by the true IoU with it."""
 
-    name = "oracle"
     # Its candidates are ranked by what each did when tried: the trial runner does not reorder them by
     # where unproductive pulls started (trials/runner.py), which would execute a pull known to be worse.
     ranks_by_outcome = True
 
     def __init__(self, cell: SimCell, arm: OracleArm, mapper: TableMapper, proposer: Proposer,
-                 press_force_n: float, true_mask: Callable[[], np.ndarray]) -> None:
+                 press_force_n: float, true_mask: Callable[[], np.ndarray], name: str = "oracle") -> None:
+        self.name = name
         self.arm, self.proposer = arm, proposer
         self.trier = PullTrier(cell, arm, mapper, press_force_n, in_view_coverage(cell, true_mask))
         self.true_mask = true_mask  # the simulator's garment mask in camera pixels
@@ -243,15 +262,34 @@ class OraclePolicy:
         t0 = time.perf_counter()
         if not mask.any():
             raise PolicyError("the garment mask is empty: no garment in view, nothing to pull")
-        outcomes = self.trier.try_all(self.proposer.proposals(frame, mask))
+        proposals = self.proposer.proposals(frame, mask)
+        if self.proposer.config.nudges:
+            outcomes, values = self._tried_with_nudges(proposals)
+        else:
+            outcomes = self.trier.try_all(proposals)
+            values = [o.gain for o in outcomes]
         if not outcomes:
             raise PolicyError("the oracle could execute none of its candidate pulls")
-        outcomes.sort(key=lambda o: o.gain, reverse=True)
+        order = sorted(range(len(outcomes)), key=lambda i: values[i], reverse=True)
+        outcomes = [outcomes[i] for i in order]
         self.last_outcomes = outcomes
-        self.arm.tried = list(outcomes)
-        ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, o.gain)
-                  for o in outcomes]
+        self.arm.tried = list(outcomes)  # executing one restores the outcome it reached when tried
+        ranked = [PullAction(o.action.x_px, o.action.y_px, o.action.theta_rad, o.action.distance_px, values[i])
+                  for o, i in zip(outcomes, order)]
         return PolicyDecision(ranked[0], ranked[: max(k, 1)], None, time.perf_counter() - t0)
+
+    def _tried_with_nudges(self, proposals: Sequence[tuple[PullAction, int]]) -> tuple[list[Outcome], list[float]]:
+        """Each candidate tried as given and ``nudges`` times nudged; its value is the nudges' mean gain."""
+        pixel_px = self.trier.cell.camera.intrinsics().width / PolicyImageSpec().width
+        outcomes, values = [], []
+        for action, proposer in proposals:
+            copies = [nudged(action, self.proposer.rng, pixel_px) for _ in range(self.proposer.config.nudges)]
+            tried = self.trier.try_all([(action, proposer)] + [(c, proposer) for c in copies])
+            if len(tried) < 2 or tried[0].action is not action:  # refused as given, or every copy refused
+                continue
+            outcomes.append(tried[0])
+            values.append(float(np.mean([o.gain for o in tried[1:]])))
+        return outcomes, values
 
 
 @dataclass(frozen=True)
@@ -288,7 +326,7 @@ class OracleRequest:
         arm = OracleArm(cell, **arm_options)
         heuristic = AlignHeuristicPolicy() if task == "align" else HeuristicPolicy()
         proposer = Proposer(config, field_policy, heuristic, camera_d_range_px(cell))
-        return OraclePolicy(cell, arm, mapper, proposer, press_force_n, true_mask), arm
+        return OraclePolicy(cell, arm, mapper, proposer, press_force_n, true_mask, self.name), arm
 
 
 def refuse_on_real_cell() -> None:

@@ -45,7 +45,7 @@ def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
-    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, or oracle (simulated cell only: best of 16 tried pulls).")] = "auto",
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, oracle (simulated cell only: best of 16 tried pulls), or oracle_expected (the oracle's pulls ranked by 3 nudged copies each).")] = "auto",
     checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
@@ -79,7 +79,7 @@ def run_trial(
         make_policy,
         sim_trial_runner,
     )
-    from policies.registry import check_task, task_checkpoint
+    from policies.registry import check_task, policy_kind, task_checkpoint
     from policies.targets import TargetPose
     from trials.runner import TrialConfig
 
@@ -92,7 +92,7 @@ def run_trial(
         raise RobotAppError(f"--flat-area-m2 {flat_area_m2} is not a garment's area; give square metres, e.g. 0.25")
     if arm not in ("sim", "ur-sim"):
         raise typer.BadParameter(f"{arm!r} is not an arm of the simulated cell; choose sim or ur-sim", param_hint="--arm")
-    if policy == "oracle" and cell != "sim":
+    if policy != "auto" and policy_kind(policy).simulated_only and cell != "sim":
         from robot_app.oracle import refuse_on_real_cell
 
         refuse_on_real_cell()

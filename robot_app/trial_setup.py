@@ -21,9 +21,10 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
                 task: str = "smooth", length_scale: float = 1.0) -> Policy:
     """A policy by name (policies/registry.py); the oracle waits for a simulated cell (runner_on_cell binds it)."""
     if policy_kind(name).simulated_only:
-        from robot_app.oracle import OracleConfig, OracleRequest
+        from robot_app.oracle import EXPECTED_GAIN_NUDGES, OracleConfig, OracleRequest
 
-        return OracleRequest(OracleConfig(seed=seed), str(checkpoint) if checkpoint else None)
+        nudges = EXPECTED_GAIN_NUDGES if name == "oracle_expected" else 0
+        return OracleRequest(OracleConfig(seed=seed, nudges=nudges), str(checkpoint) if checkpoint else None, name)
     return registry_make_policy(name, seed, checkpoint, backend, task, length_scale)
 
 

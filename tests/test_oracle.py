@@ -51,6 +51,30 @@ def test_the_oracle_executes_the_best_pull_it_tried_and_that_pull_is_what_the_ph
     assert cell.coverage() == pytest.approx(cached, abs=1e-3)
 
 
+def test_the_expected_gain_oracle_ranks_by_its_nudged_copies_and_executes_the_pull_as_given():
+    cell = make_sim_cell("tshirt", None, "hard", 4)
+    camera = MockCamera(cell)
+    mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    oracle, arm = OracleRequest(replace(SMALL, nudges=2), checkpoint="/nonexistent.pt", name="oracle_expected").bind(
+        cell, mapper, 3.0, camera.ground_truth_mask)
+    groups = []
+    try_all = oracle.trier.try_all
+    oracle.trier.try_all = lambda proposals: groups.append(try_all(proposals)) or groups[-1]
+    coverage_before = cell.coverage()
+    decision = oracle.act(camera.capture(), camera.ground_truth_mask(), k=3)
+    assert oracle.name == "oracle_expected" and len(groups) == 3 and all(len(g) == 3 for g in groups)
+    # Each candidate is valued by the mean gain of its two nudged copies, not by the gain it reached itself.
+    value = {id(g[0]): np.mean([o.gain for o in g[1:]]) for g in groups}
+    assert [a.score for a in decision.candidates] == pytest.approx([value[id(o)] for o in oracle.last_outcomes])
+    assert [a.score for a in decision.candidates] == sorted((a.score for a in decision.candidates), reverse=True)
+    assert any(a.score != o.gain for a, o in zip(decision.candidates, oracle.last_outcomes))
+    # Executed as given: the state the best-valued candidate reached when it was tried.
+    best = oracle.last_outcomes[0]
+    assert (decision.action.x_px, decision.action.y_px) == (best.action.x_px, best.action.y_px)
+    arm.pull(mapper.to_command(decision.action, 3.0))
+    assert cell.coverage() - coverage_before == pytest.approx(best.coverage_delta, abs=1e-3)
+
+
 def test_the_oracle_ranks_tries_by_the_coverage_in_the_cameras_view():
     # A trial is scored from the camera: cloth slid off the view's edge must not count for the oracle either.
     cell = make_sim_cell("tshirt", None, "flat", 3, 200)
@@ -78,8 +102,9 @@ def test_an_oracle_trial_gains_at_every_step_it_takes(tmp_path):
 
 
 def test_the_oracle_is_refused_on_the_real_cell_before_anything_connects(tmp_path):
-    with pytest.raises(ConfigError, match="simulated"):
-        make_policy("oracle").act(None, np.ones((2, 2), bool))
+    for name in ("oracle", "oracle_expected"):
+        with pytest.raises(ConfigError, match="simulated"):
+            make_policy(name).act(None, np.ones((2, 2), bool))
     result = CliRunner().invoke(app, ["run-trial", "--policy", "oracle", "--cell", str(tmp_path / "cell.toml")])
     assert result.exit_code != 0
     assert "cannot be put back" in str(result.exception) + result.output
@@ -91,6 +116,8 @@ def test_the_oracle_is_refused_on_the_real_cell_before_anything_connects(tmp_pat
 def test_oracle_config_refuses_more_proposals_than_candidates():
     with pytest.raises(ConfigError, match="must fit"):
         OracleConfig(candidates=4, from_action_field=3, from_heuristic=2)
+    with pytest.raises(ConfigError, match="nudges"):
+        OracleConfig(nudges=-1)
 
 
 def _seed_with(config: ExpertDataConfig, rollout: str, steps: int) -> int:
