@@ -22,9 +22,8 @@ from bench.report import print_and_keep
 from bench.scene import fresh_crumple
 from mock_hardware.cell import SimulationError
 from policies.action_field import ActionFieldPolicy
-from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
-from robot_app.oracle import nudged
+from robot_app.oracle import nudged, policy_pixel_px
 
 
 def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy, scale: float = 1.0
@@ -33,7 +32,7 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
     try:
         with fresh_crumple(seed) as scene:
             frame, mask = scene.frame, scene.mask
-            pixel_px = scene.camera.intrinsics.width / PolicyImageSpec(128, 96).width  # one policy pixel, camera px
+            pixel_px = policy_pixel_px(scene.cell)
             pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
             trier = scene.trier()
             rng = np.random.default_rng([seed, 5])

@@ -17,15 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_app.oracle import nudged
 from bench.report import add_physics_argument, print_and_keep
 from bench.scene import fresh_crumple
 from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics, physics_with
 from policies.action_field import ActionFieldPolicy
-from policies.geometry import PolicyImageSpec
 from policies.heuristic import HeuristicPolicy
-from robot_app.oracle import Outcome
+from robot_app.oracle import Outcome, nudged, policy_pixel_px
 
 
 def grip(cell: SimCell, before_xyz: np.ndarray, outcome: Outcome) -> tuple[int, float]:
@@ -45,7 +43,7 @@ def scene_rows(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heur
     try:
         with fresh_crumple(seed, physics=physics) as scene:
             cell, frame, mask = scene.cell, scene.frame, scene.mask
-            pixel_px = scene.camera.intrinsics.width / PolicyImageSpec(128, 96).width
+            pixel_px = policy_pixel_px(scene.cell)
             pulls = field.act(frame, mask, k=2).candidates[:2] + heuristic.act(frame, mask, k=2).candidates[:2]
             trier = scene.trier()
             rng = np.random.default_rng([seed, 7])

@@ -153,7 +153,7 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
             outcomes: list[Outcome] = []
             if step == plan.steps or plan.rollout == "oracle":
                 outcomes = trier.try_all(proposer.proposals(frame, mask, decision))
-                records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, cell, camera, spec, target, scale))
+                records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, cell, spec, target, scale))
             if step == plan.steps:
                 break
             if plan.rollout == "oracle":
@@ -188,18 +188,11 @@ def _network_step(candidates: list[PullAction], rng: np.random.Generator, explor
 
 
 def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndarray, outcomes: list[Outcome],
-            cell, camera: MockCamera, spec: PolicyImageSpec, target: np.ndarray, scale: float) -> SceneRecord:
-    now = cell.snapshot()
+            cell, spec: PolicyImageSpec, target: np.ndarray, scale: float) -> SceneRecord:
     small_mask = spec.resize_mask(mask)
     iou_now = iou(small_mask, target)
-    iou_delta = []
-    for outcome in outcomes:  # the alignment label, from the mask the trier drew after the pull
-        after = outcome.after_mask
-        if after is None:
-            cell.restore(outcome.after)
-            after = camera.ground_truth_mask()
-        iou_delta.append(iou(spec.resize_mask(after), target) - iou_now)
-    cell.restore(now)
+    # The alignment label, from the mask the trier's in-view objective drew after each pull.
+    iou_delta = [iou(spec.resize_mask(o.after_mask), target) - iou_now for o in outcomes]
     return SceneRecord(
         rgb=spec.resize_rgb(rgb), mask=small_mask, seed=seed, category=CATEGORIES.index(plan.category),
         difficulty=DIFFICULTY_CODES.index(plan.difficulty), coverage=cell.coverage(), iou=iou_now,

@@ -186,9 +186,14 @@ class Proposer:
         return out
 
 
+def policy_pixel_px(cell: SimCell, spec: PolicyImageSpec = PolicyImageSpec()) -> float:
+    """One policy-image pixel, in camera pixels."""
+    return cell.camera.intrinsics().width / spec.width
+
+
 def camera_d_range_px(cell: SimCell, spec: PolicyImageSpec = PolicyImageSpec()) -> tuple[float, float]:
     """The action field's pull lengths in camera pixels."""
-    scale = cell.camera.intrinsics().width / spec.width
+    scale = policy_pixel_px(cell, spec)
     lo, hi = spec.d_range_px
     return lo * scale, hi * scale
 
@@ -280,7 +285,7 @@ class OraclePolicy:
 
     def _tried_with_nudges(self, proposals: Sequence[tuple[PullAction, int]]) -> tuple[list[Outcome], list[float]]:
         """Each candidate tried as given and ``nudges`` times nudged; its value is the nudges' mean gain."""
-        pixel_px = self.trier.cell.camera.intrinsics().width / PolicyImageSpec().width
+        pixel_px = policy_pixel_px(self.trier.cell)
         outcomes, values = [], []
         for action, proposer in proposals:
             copies = [nudged(action, self.proposer.rng, pixel_px) for _ in range(self.proposer.config.nudges)]
