@@ -196,6 +196,10 @@ def write_summary_files(out: Path, summaries: list, tables: dict[str, str], colu
     return [*paths, out / "results.csv", out / "results.json", out / plot_name]
 
 
+# Wider than this, a row of panels is too small to read.
+PANELS_PER_ROW = 5
+
+
 def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> None:
     """One panel per task (category, difficulty): each policy's mean ``curve`` against actions."""
     import matplotlib
@@ -209,12 +213,17 @@ def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> No
     # Past four curves a legend inside the panel hides them: it goes under each panel instead.
     most = max(sum((s.category, s.difficulty) == t and bool(s.curve) for s in summaries) for t in tasks)
     below = 0.17 * most if most > 4 else 0.0
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks) + 1.0 * bool(below), 3.4 + below),
+    cols = min(len(tasks), PANELS_PER_ROW)
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols + 1.0 * bool(below), (3.4 + below) * rows),
                              squeeze=False, sharey=True)
-    for ax, (c, d) in zip(axes[0], tasks):
+    # One colour a policy in every panel, whichever policies a panel lacks.
+    colours = {p: f"C{i % 10}" for i, p in enumerate(_ordered((), (s.policy for s in summaries)))}
+    for ax, (c, d) in zip(axes.flat, tasks):
         for s in summaries:
             if (s.category, s.difficulty) == (c, d) and s.curve:
-                ax.plot(range(len(s.curve)), s.curve, marker="o", ms=3, label=f"{s.policy} (n={s.n})")
+                ax.plot(range(len(s.curve)), s.curve, marker="o", ms=3, color=colours[s.policy],
+                        label=f"{s.policy} (n={s.n})")
         ax.set_title(f"{title}{c}, {d}")
         ax.set_xlabel("actions")
         ax.grid(alpha=0.3)
@@ -223,7 +232,10 @@ def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> No
             ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=7, frameon=False)
         else:
             ax.legend(loc="best", fontsize=7)
-    axes[0][0].set_ylabel(ylabel)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    for row in axes:
+        row[0].set_ylabel(ylabel)
     fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
