@@ -243,8 +243,23 @@ def cell_store_attrs(generation: dict) -> dict:
 _GENERATION_SECTIONS = ("generation", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
 _BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0, "flat_fraction": 0.0,
-                                  "target_fraction": 0.0, "after_masks": False, "rank_by": "projected"},
+                                  "target_fraction": 0.0, "after_masks": False, "rank_by": "projected",
+                                  "candidates": {"nudges": 0}},
                    "physics": {"friction_cone": "pyramidal", "impratio": 1.0}}
+
+
+def _differences(name: str, stored: dict, now: dict, before: dict) -> list[str]:
+    """``name.key=old, not new`` for each setting of ``now`` that ``stored`` (or, for a key it lacks, what
+    ``before`` says it was made with) does not match; nested settings key by key."""
+    changed = []
+    for key, value in now.items():
+        default = before.get(key)
+        old = stored.get(key, None if isinstance(default, dict) else default)
+        if isinstance(value, dict) and isinstance(old, dict):
+            changed += _differences(f"{name}.{key}", old, value, default if isinstance(default, dict) else {})
+        elif old != value:
+            changed.append(f"{name}.{key}={old!r}, not {value!r}")
+    return changed
 
 
 def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
@@ -262,10 +277,7 @@ def check_same_generation(out: Path, stored: dict, attrs: dict) -> None:
     for section in _GENERATION_SECTIONS:
         if section not in stored and section not in _BEFORE_THE_KEY:
             continue
-        for key, value in attrs[section].items():
-            before = stored.get(section, {}).get(key, _BEFORE_THE_KEY.get(section, {}).get(key))
-            if before != value:
-                changed.append(f"{section}.{key}={before!r}, not {value!r}")
+        changed += _differences(section, stored.get(section, {}), attrs[section], _BEFORE_THE_KEY.get(section, {}))
     if not changed:
         return
     raise ConfigError(f"{out} was generated with {'; '.join(changed[:4])}; resume it with the same options "

@@ -186,3 +186,19 @@ def test_a_store_made_before_the_cell_named_its_friction_cone_resumes_on_todays_
     elliptic["physics"]["friction_cone"] = "elliptic"
     with pytest.raises(ConfigError, match="friction_cone='elliptic', not 'pyramidal'"):
         check_same_generation(Path("other"), elliptic, today)
+
+
+def test_an_expert_store_made_before_the_oracle_could_nudge_resumes_and_a_nudging_one_does_not_mix():
+    from robot_app.datagen import check_same_generation
+    from robot_app.expert_data import store_attrs
+
+    today = store_attrs(ExpertDataConfig())
+    old = store_attrs(ExpertDataConfig())
+    del old["generation"]["candidates"]["nudges"]  # stores made before the expected-gain oracle
+    check_same_generation(Path("old"), old, today)
+    nudging = store_attrs(ExpertDataConfig(candidates=replace(ExpertDataConfig().candidates, nudges=3)))
+    with pytest.raises(ConfigError, match=r"generation\.candidates\.nudges=0, not 3"):
+        check_same_generation(Path("old"), old, nudging)
+    old["generation"]["candidates"]["candidates"] = 8
+    with pytest.raises(ConfigError, match=r"generation\.candidates\.candidates=8, not 12"):
+        check_same_generation(Path("old"), old, today)
