@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import statistics
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -69,7 +70,7 @@ def bench_policy(
 
     from mock_hardware.drivers import MockCamera
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
-    from bench.policy import bench_decision, matmul_gflops, network_share_ms
+    from bench.policy import bench_decision, matmul_gflops, network_share_ms, time_ms
     from policies.checkpoint import load_checkpoint
     from policies.heuristic import HeuristicPolicy
     from policies.inference import resolve_backend
@@ -122,6 +123,10 @@ def bench_policy(
                            f"{rate / peak32:5.2f} / {rate / peak16:4.2f}")
         h = bench_decision("heuristic", HeuristicPolicy(), frame, mask, repeats)
         typer.echo(f"{'heuristic':<13} {'-':<9} {'-':<9} {n:>7}  {h.median_ms:11.1f}  {h.p10_ms:5.1f}-{h.p90_ms:<6.1f}")
+        # The mask every decision above starts from: frame in, pull out is this plus the decision.
+        seg = time_ms(lambda: segment(frame, background), repeats)
+        typer.echo(f"{'segmentation':<13} {'-':<9} {'-':<9} {n:>7}  {statistics.median(seg):11.1f}  "
+                   f"{np.percentile(seg, 10):5.1f}-{np.percentile(seg, 90):<6.1f}")
         typer.echo(f"matmul peaks at {n} thread(s): fp32 {peak32:.0f} GFLOP/s, bf16 {peak16:.0f} GFLOP/s")
         for backend in runtimes:
             for name in ("action_field", "af_single"):

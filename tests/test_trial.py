@@ -197,6 +197,22 @@ def test_segmentation_fills_specks_it_missed_but_not_table_seen_through_a_gap():
     assert abs(int(mask.sum()) - int(garment.sum())) < 0.01 * garment.sum()
 
 
+def test_segmentation_colour_test_is_the_lab_distance_against_the_threshold():
+    import cv2
+
+    from trials.segmentation import differs_in_colour
+
+    rng = np.random.default_rng(0)
+    table = np.full((120, 160, 3), 180, np.uint8)
+    # Colours near the table's, many of them within a few units of the threshold.
+    rgb = np.clip(table.astype(int) + rng.integers(-14, 15, table.shape), 0, 255).astype(np.uint8)
+    distance = np.linalg.norm(cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
+                              - cv2.cvtColor(table, cv2.COLOR_RGB2LAB).astype(np.float32), axis=2)
+    assert ((distance > 17) & (distance <= 18)).sum() > 100  # the test is near its threshold somewhere
+    background = Background(table, np.ones(table.shape[:2], np.float32))
+    assert np.array_equal(differs_in_colour(rgb, background, 18.0), distance > 18.0)
+
+
 def test_run_trial_and_replay_summary_from_the_command_line(tmp_path):
     out = tmp_path / "trial"
     cmd = [sys.executable, "-m", "robot_app.cli"]

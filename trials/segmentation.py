@@ -9,6 +9,7 @@ its small holes filled (large ones are table seen through the garment).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -50,6 +51,11 @@ class Background:
     def from_frame(cls, frame: Frame) -> "Background":
         return cls(frame.rgb.copy(), frame.depth_m.copy())
 
+    @cached_property
+    def lab(self) -> np.ndarray:
+        """The table in 8-bit Lab, converted once rather than every frame."""
+        return cv2.cvtColor(self.rgb, cv2.COLOR_RGB2LAB)
+
 
 @dataclass(frozen=True)
 class SegmentationConfig:
@@ -77,12 +83,9 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
             f"the background is {background.rgb.shape[1]}x{background.rgb.shape[0]} but the camera gives "
             f"{frame.rgb.shape[1]}x{frame.rgb.shape[0]}; capture the background again at this resolution"
         )
-    lab = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
-    lab_bg = cv2.cvtColor(background.rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
-    colour = np.linalg.norm(lab - lab_bg, axis=2) > config.colour_threshold
+    colour = differs_in_colour(frame.rgb, background, config.colour_threshold)
     valid = (frame.depth_m > 0) & (background.depth_m > 0)
-    height = np.zeros(frame.depth_m.shape, bool)
-    height[valid] = (background.depth_m[valid] - frame.depth_m[valid]) > config.height_threshold_m
+    height = valid & ((background.depth_m - frame.depth_m) > config.height_threshold_m)
     raw = (colour | height).astype(np.uint8)
     raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (config.open_px,) * 2))
     raw = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (config.close_px,) * 2))
@@ -99,12 +102,24 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
     return Segmentation(mask_b, touches, int(mask_b.sum()))
 
 
+def differs_in_colour(rgb: np.ndarray, background: Background, threshold: float) -> np.ndarray:
+    """Pixels farther than ``threshold`` from the table's colour in 8-bit Lab."""
+    # The squared distance above the threshold's square: the 8-bit channels' squares and their sum are exact
+    # in float32, so the test is the distance's, and OpenCV does it in one pass each.
+    diff = cv2.absdiff(cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB), background.lab).astype(np.float32)
+    return cv2.transform(cv2.multiply(diff, diff), np.ones((1, 3), np.float32)) > threshold**2
+
+
 def _fill_small_holes(mask: np.ndarray, max_hole_fraction: float) -> np.ndarray:
     """The mask with its enclosed holes of under ``max_hole_fraction`` of its area filled."""
-    # Padded with background so that all the table outside the garment is one component.
+    # Padded with background, so that a flood from the corner reaches all the table outside the garment;
+    # what it does not reach of the background is holes (4-connected, as the flood spreads).
     background = np.pad(~mask, 1, constant_values=True).astype(np.uint8)
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(background, connectivity=4)
-    outside = labels[0, 0]
-    small = stats[:, cv2.CC_STAT_AREA] < max_hole_fraction * mask.sum()
-    small[[0, outside]] = False  # label 0 is the garment itself
-    return mask | small[labels[1:-1, 1:-1]]
+    cv2.floodFill(background, None, (0, 0), 0, flags=4)
+    holes = background[1:-1, 1:-1]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
+    filled = mask | holes.astype(bool)
+    # Large holes are few (table seen through the garment): each is put back as it was.
+    for large in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= max_hole_fraction * mask.sum()) + 1:
+        filled &= labels != large
+    return filled
