@@ -1,0 +1,91 @@
+"""Each policy's own pick against the other's, state by state, from an expert store's labelled pulls.
+
+    python bench/proposer_picks.py --store data/long_sleeve_expert --out results/benchmarks/proposer_picks.txt
+
+At every labelled state the expert generator ran the action field's best-scored pulls and the heuristic's
+(in their order, best first) from the same snapshot, beside uniform ones. A policy's first pull is the one it
+would have executed there, so the two firsts' gains, paired by state, compare the two policies one decision
+at a time, on the states trials reach (the store's rollouts), with far more decisions than trials give. The
+gain of each rank says whether a policy's order among its own best pulls means anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from policies.store import PROPOSERS, DataStore
+
+STEP_BANDS = ((0, 0), (1, 3), (4, 9))
+
+
+def _mean_se(values: np.ndarray) -> str:
+    return f"{values.mean():+.4f} ± {values.std(ddof=1) / np.sqrt(len(values)):.4f}"
+
+
+def _shipped_sha() -> str:
+    """The first 16 hex digits of the shipped action field's SHA-256, as stores record their proposer's."""
+    import hashlib
+
+    from policies.action_field import DEFAULT_CHECKPOINT
+
+    return hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest()[:16]
+
+
+def report(store_path: Path, label: str) -> list[str]:
+    store = DataStore.open(store_path)
+    scenes, samples = store.read_scenes(), store.read_samples()
+    if label not in samples or not np.isfinite(samples[label]).any():
+        labels = sorted(k for k, v in samples.items() if k.endswith("_delta") and np.isfinite(v).any())
+        raise SystemExit(f"{store_path} has no {label!r} label; choose one of {labels}")
+    field, heuristic, uniform = (PROPOSERS.index(n) for n in ("action_field", "heuristic", "random"))
+    by_rank: dict[int, list[list[float]]] = {field: [], heuristic: []}
+    firsts, steps, best, uniform_mean = [], [], [], []
+    order = np.argsort(samples["scene"], kind="stable")  # each state's pulls in the order they were proposed
+    bounds = np.searchsorted(samples["scene"][order], np.arange(store.n_scenes + 1))
+    for row in range(store.n_scenes):
+        rows = order[bounds[row] : bounds[row + 1]]
+        who, gain = samples["proposer"][rows], samples[label][rows]
+        for proposer, ranks in by_rank.items():
+            for k, g in enumerate(gain[who == proposer]):
+                ranks.extend([] for _ in range(k + 1 - len(ranks)))
+                ranks[k].append(float(g))
+        if (who == field).any() and (who == heuristic).any():
+            firsts.append((gain[who == field][0], gain[who == heuristic][0]))
+            steps.append(int(scenes["step"][row]))
+            best.append(gain.max())
+            uniform_mean.append(gain[who == uniform].mean() if (who == uniform).any() else np.nan)
+    pairs, steps = np.asarray(firsts), np.asarray(steps)
+    proposer_sha = store.attrs.get("generation", {}).get("checkpoint_sha256", "unrecorded")
+    lines = [f"{store_path}, label {label}: {len(pairs)} states with both policies' pulls; the action field's "
+             f"proposals by checkpoint {proposer_sha}{' (the shipped one)' if proposer_sha == _shipped_sha() else ''}",
+             "", "| states | step | action field's pick | heuristic's pick | paired difference |", "| --- | --- | --- | --- | --- |"]
+    for lo, hi in ((0, 9), *STEP_BANDS):
+        sel = (steps >= lo) & (steps <= hi)
+        if sel.sum() > 1:
+            a, h = pairs[sel, 0], pairs[sel, 1]
+            lines.append(f"| {sel.sum()} | {lo}-{hi} | {_mean_se(a)} | {_mean_se(h)} | {_mean_se(a - h)} |")
+    lines += ["", "Mean gain by rank among a policy's own pulls (1 = the one it executes):"]
+    for proposer, ranks in by_rank.items():
+        lines.append(f"  {PROPOSERS[proposer]:<13} " + "  ".join(f"{k + 1}: {_mean_se(np.asarray(r))}" for k, r in enumerate(ranks) if len(r) > 1))
+    lines.append(f"  the state's best of all its pulls {np.mean(best):+.4f}, the uniform pulls' mean {np.nanmean(uniform_mean):+.4f}")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--store", type=Path, action="append", required=True)
+    parser.add_argument("--label", default="coverage_delta")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    lines = [line for store in args.store for line in [*report(store, args.label), ""]]
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.write_text(f"$ python bench/proposer_picks.py {' '.join(f'--store {s}' for s in args.store)} --label {args.label}\n\n{text}")
+
+
+if __name__ == "__main__":
+    main()
