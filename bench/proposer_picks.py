@@ -4,7 +4,8 @@
 
 At every labelled state the expert generator ran the action field's best-scored pulls and the heuristic's
 (in their order, best first) from the same snapshot, beside uniform ones. A policy's first pull is the one it
-would have executed there, so the two firsts' gains, paired by state, compare the two policies one decision
+would have executed there (its length clipped into the action field's range, as every candidate of the
+generator's oracle is), so the two firsts' gains, paired by state, compare the two policies one decision
 at a time, on the states trials reach (the store's rollouts), with far more decisions than trials give. The
 gain of each rank says whether a policy's order among its own best pulls means anything.
 """
