@@ -312,20 +312,20 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     # Keep the hashes of policies run before but not named this time.
     weights = {**previous.get("weights", {}), **weights}
     (out / "config.json").write_text(json.dumps({**asdict(config), "weights": weights}, indent=2))
-    done = {_key(r) for r in read_results(out) if "coverages" in r}
-    jobs = []
-    for job in config.scene_jobs():
-        todo = tuple(p for p in config.policies if (p, *job) not in done)
-        if todo:
-            jobs.append((job, config, todo, out))
-    total = len(config.scene_jobs())
-    finished = total - len(jobs)
-    if progress:
-        progress(finished, total)
     path = out / RESULTS_NAME
     if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
         with path.open("a") as fh:
             fh.write("\n")  # end the line a kill cut short, so the next row starts clean
+    jobs = _jobs_to_run(out, config)
+    recovered = recovered_rows(out, config, jobs)
+    if recovered:
+        with path.open("a") as fh:
+            fh.writelines(json.dumps(row) + "\n" for row in recovered)
+        jobs = _jobs_to_run(out, config)
+    total = len(config.scene_jobs())
+    finished = total - len(jobs)
+    if progress:
+        progress(finished, total)
     with path.open("a") as fh:
         for rows in _map(jobs, config.workers):
             for row in rows:
@@ -336,6 +336,50 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
             if progress:
                 progress(finished, total)
     return read_results(out)
+
+
+def _jobs_to_run(out: Path, config: EvalConfig) -> list[tuple]:
+    """(scene, config, policies still to run there, out) for each scene with a policy not yet in ``out``."""
+    done = {_key(r) for r in read_results(out) if "coverages" in r}
+    jobs = []
+    for job in config.scene_jobs():
+        todo = tuple(p for p in config.policies if (p, *job) not in done)
+        if todo:
+            jobs.append((job, config, todo, out))
+    return jobs
+
+
+def recovered_rows(out: Path, config: EvalConfig, jobs: list[tuple]) -> list[dict]:
+    """The rows of trials still to run whose record in ``out`` is whole: ended by the stop rule, of this
+    scene, policy and task, after its weights were last written.
+
+    Such a row was lost between the trial's end line and results.jsonl (a kill between the two, or the file
+    replaced under a running evaluation); the trial need not run again.
+    """
+    from trials.record import RECORD_NAME, read_record
+
+    rows = []
+    for (category, difficulty, seed), _, todo, _ in jobs:
+        for name in todo:
+            row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
+            folder = trial_folder(out, row)
+            if not (folder / RECORD_NAME).exists():
+                continue
+            record = read_record(folder)
+            start = record.start
+            same_trial = (start.get("policy"), start.get("category"), start.get("difficulty"), start.get("seed"),
+                          start.get("task", "smooth")) == (name, category, difficulty, seed, config.task)
+            weights = checkpoint_path(name, config)
+            newer_weights = weights is not None and weights.exists() and \
+                weights.stat().st_mtime > float(record.end.get("time", 0.0) if record.end else 0.0)
+            if not (record.finished and same_trial) or newer_weights or "coverages" not in record.end:
+                continue
+            ious = record.end.get("ious")
+            rows.append({**row, "coverages": record.end["coverages"], "actions": record.end["actions"],
+                         "stop_reason": record.end["stop_reason"],
+                         "decision_ms": [s["timings_ms"]["policy"] for s in record.steps if "policy" in s["timings_ms"]],
+                         **({"ious": ious} if ious else {})})
+    return rows
 
 
 def _map(jobs: list, workers: int) -> Iterable[list[dict]]:

@@ -232,3 +232,31 @@ def test_an_evaluation_stopped_midway_leaves_the_tables_of_the_scenes_it_finishe
     table = (tmp_path / "results.md").read_text()
     assert "towel easy" in table and "heuristic" in table
     assert [s["n"] for s in json.loads((tmp_path / "results.json").read_text())] == [1]
+
+
+def test_a_finished_trial_whose_row_was_lost_is_taken_from_its_record_not_run_again(tmp_path, monkeypatch):
+    import robot_app.evaluation as evaluation
+    from trials.record import RECORD_NAME
+
+    config = EvalConfig(policies=("heuristic",), categories=("towel",), difficulties=("easy",), scenes=1,
+                        max_actions=2, plateau_actions=0, workers=1, vertices=200)
+    (row,) = evaluate(tmp_path, config)
+    (tmp_path / RESULTS_NAME).write_text("")  # the row lost (the file replaced under the running evaluation)
+    record = evaluation.trial_folder(tmp_path, row) / RECORD_NAME
+    whole = record.read_text()
+
+    def must_not_run(job):
+        raise AssertionError(f"ran {job[0]} again")
+
+    monkeypatch.setattr(evaluation, "_worker", must_not_run)
+    assert evaluate(tmp_path, config) == [row]
+    assert read_results(tmp_path) == [row]
+
+    # A trial that a fault ended, or one of another scene, is no finished row: it runs again.
+    for broken in (whole.replace(f'"stop_reason": "{row["stop_reason"]}"', '"stop_reason": "force limit: 41 N"'),
+                   whole.replace(f'"seed": {row["seed"]}', f'"seed": {row["seed"] + 1}', 1)):
+        assert broken != whole
+        (tmp_path / RESULTS_NAME).write_text("")
+        record.write_text(broken)
+        with pytest.raises(AssertionError, match="ran"):
+            evaluate(tmp_path, config)

@@ -19,6 +19,8 @@ from drivers.errors import ConfigError
 
 RECORD_NAME = "trial.jsonl"
 RECORDING_NAME = "trial.rrd"
+# How the runner's end line names a trial that a fault or an interruption ended (trials/runner.py).
+FAILED_STOP_PREFIXES = ("policy error:", "segmentation error:", "force limit:", "interrupted", "error:", "aborted:")
 
 
 class TrialRecordWriter:
@@ -60,6 +62,11 @@ class TrialSummary:
     @property
     def interrupted(self) -> bool:
         return self.end is None or str(self.end.get("stop_reason", "")).startswith("interrupted")
+
+    @property
+    def finished(self) -> bool:
+        """Ended by its stop rule (or with nothing left to try), not by a fault or an interruption."""
+        return self.end is not None and not str(self.end.get("stop_reason", "")).startswith(FAILED_STOP_PREFIXES)
 
     @property
     def stop_reason(self) -> str:
