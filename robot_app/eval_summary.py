@@ -218,7 +218,9 @@ def plot_curves(summaries: list, path: Path, ylabel: str, title: str = "") -> No
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols + 1.0 * bool(below), (3.4 + below) * rows),
                              squeeze=False, sharey=True)
     # One colour a policy in every panel, whichever policies a panel lacks.
-    colours = {p: f"C{i % 10}" for i, p in enumerate(_ordered((), (s.policy for s in summaries)))}
+    policies = _ordered((), (s.policy for s in summaries))
+    palette = [f"C{i}" for i in range(10)] if len(policies) <= 10 else list(plt.cm.tab20.colors)
+    colours = {p: palette[i % len(palette)] for i, p in enumerate(policies)}
     for ax, (c, d) in zip(axes.flat, tasks):
         for s in summaries:
             if (s.category, s.difficulty) == (c, d) and s.curve:
