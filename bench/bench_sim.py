@@ -4,8 +4,6 @@
 """
 
 import argparse
-from pathlib import Path
-
 
 from bench.sim import run_benchmark
 

@@ -356,30 +356,38 @@ def recovered_rows(out: Path, config: EvalConfig, jobs: list[tuple]) -> list[dic
     Such a row was lost between the trial's end line and results.jsonl (a kill between the two, or the file
     replaced under a running evaluation); the trial need not run again.
     """
-    from trials.record import RECORD_NAME, read_record
-
     rows = []
     for (category, difficulty, seed), _, todo, _ in jobs:
         for name in todo:
             row = {"policy": name, "category": category, "difficulty": difficulty, "seed": seed}
-            folder = trial_folder(out, row)
-            if not (folder / RECORD_NAME).exists():
-                continue
-            record = read_record(folder)
-            start = record.start
-            same_trial = (start.get("policy"), start.get("category"), start.get("difficulty"), start.get("seed"),
-                          start.get("task", "smooth")) == (name, category, difficulty, seed, config.task)
-            weights = checkpoint_path(name, config)
-            newer_weights = weights is not None and weights.exists() and \
-                weights.stat().st_mtime > float(record.end.get("time", 0.0) if record.end else 0.0)
-            if not (record.finished and same_trial) or newer_weights or "coverages" not in record.end:
-                continue
-            ious = record.end.get("ious")
-            rows.append({**row, "coverages": record.end["coverages"], "actions": record.end["actions"],
-                         "stop_reason": record.end["stop_reason"],
-                         "decision_ms": [s["timings_ms"]["policy"] for s in record.steps if "policy" in s["timings_ms"]],
-                         **({"ious": ious} if ious else {})})
+            recovered = _row_from_record(row, trial_folder(out, row), config)
+            if recovered is not None:
+                rows.append(recovered)
     return rows
+
+
+def _row_from_record(row: dict, folder: Path, config: EvalConfig) -> dict | None:
+    """``row`` completed from the trial record in ``folder`` as ``run_scene`` writes it; None unless that
+    record is a finished trial of this row's scene and policy, made after the policy's weights."""
+    from trials.record import RECORD_NAME, read_record
+
+    if not (folder / RECORD_NAME).exists():
+        return None
+    record = read_record(folder)
+    if not record.finished or "coverages" not in record.end:
+        return None
+    start = record.start
+    if (start.get("policy"), start.get("category"), start.get("difficulty"), start.get("seed"),
+            start.get("task", "smooth")) != (row["policy"], row["category"], row["difficulty"], row["seed"], config.task):
+        return None
+    weights = checkpoint_path(row["policy"], config)
+    if weights is not None and weights.exists() and weights.stat().st_mtime > float(record.end.get("time", 0.0)):
+        return None  # made before these weights: another model's trial
+    ious = record.end.get("ious")
+    return {**row, "coverages": record.end["coverages"], "actions": record.end["actions"],
+            "stop_reason": record.end["stop_reason"],
+            "decision_ms": [s["timings_ms"]["policy"] for s in record.steps if "policy" in s["timings_ms"]],
+            **({"ious": ious} if ious else {})}
 
 
 def _map(jobs: list, workers: int) -> Iterable[list[dict]]:

@@ -117,7 +117,7 @@ def _fill_small_holes(mask: np.ndarray, max_hole_fraction: float) -> np.ndarray:
     background = np.pad(~mask, 1, constant_values=True).astype(np.uint8)
     cv2.floodFill(background, None, (0, 0), 0, flags=4)
     holes = background[1:-1, 1:-1]
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
     filled = mask | holes.astype(bool)
     # Large holes are few (table seen through the garment): each is put back as it was.
     for large in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= max_hole_fraction * mask.sum()) + 1:
