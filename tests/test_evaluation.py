@@ -260,3 +260,27 @@ def test_a_finished_trial_whose_row_was_lost_is_taken_from_its_record_not_run_ag
         record.write_text(broken)
         with pytest.raises(AssertionError, match="ran"):
             evaluate(tmp_path, config)
+
+
+def test_a_trial_recorded_before_its_policys_weights_were_written_is_not_read_back(tmp_path):
+    import os
+
+    from robot_app.evaluation import _row_from_record
+
+    weights = tmp_path / "model.pt"
+    weights.write_bytes(b"weights")
+    config = EvalConfig(policies=("action_field",), categories=("towel",), checkpoint=str(weights))
+    row = {"policy": "action_field", "category": "towel", "difficulty": "hard", "seed": 1_000_000}
+    folder = tmp_path / "trial"
+    folder.mkdir()
+    lines = [{"kind": "start", "policy": "action_field", "category": "towel", "difficulty": "hard", "seed": 1_000_000,
+              "task": "smooth"},
+             {"kind": "step", "step": 0, "coverage": 0.5, "timings_ms": {"capture": 1.0}},
+             {"kind": "step", "step": 1, "coverage": 0.6, "timings_ms": {"policy": 20.0}},
+             {"kind": "end", "stop_reason": "10 actions made", "actions": 1, "coverages": [0.5, 0.6], "time": 1000.0}]
+    (folder / "trial.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    os.utime(weights, (900.0, 900.0))  # the weights before the trial: its row is read back
+    assert _row_from_record(row, folder, config) == {**row, "coverages": [0.5, 0.6], "actions": 1,
+                                                     "stop_reason": "10 actions made", "decision_ms": [20.0]}
+    os.utime(weights, (1100.0, 1100.0))  # retrained since: another model's trial
+    assert _row_from_record(row, folder, config) is None
