@@ -4,7 +4,8 @@ A scene is (category, difficulty, seed) with seeds from the evaluation
 split (never used for training). It is crumpled once and every policy
 starts from that same state. Each finished (scene, policy) trial is
 appended to ``results.jsonl`` at once, so an interrupted run keeps what it
-finished and a rerun with the same folder resumes. A folder only resumes
+finished and a rerun with the same folder resumes (a finished trial whose row
+was lost is read back from its trial record). A folder only resumes
 with the settings and the network weights (by content, not by path) it was
 started with, so that one table never mixes two models.
 """
