@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from policies.store import PROPOSERS, DataStore
+from policies.store import PROPOSERS, ROLLOUTS, DataStore
 
 STEP_BANDS = ((0, 0), (1, 3), (4, 9))
 
@@ -43,7 +43,7 @@ def report(store_path: Path, label: str) -> list[str]:
         raise SystemExit(f"{store_path} has no {label!r} label; choose one of {labels}")
     field, heuristic, uniform = (PROPOSERS.index(n) for n in ("action_field", "heuristic", "random"))
     by_rank: dict[int, list[list[float]]] = {field: [], heuristic: []}
-    firsts, steps, best, uniform_mean = [], [], [], []
+    firsts, steps, rollouts, best, uniform_mean = [], [], [], [], []
     order = np.argsort(samples["scene"], kind="stable")  # each state's pulls in the order they were proposed
     bounds = np.searchsorted(samples["scene"][order], np.arange(store.n_scenes + 1))
     for row in range(store.n_scenes):
@@ -56,9 +56,10 @@ def report(store_path: Path, label: str) -> list[str]:
         if (who == field).any() and (who == heuristic).any():
             firsts.append((gain[who == field][0], gain[who == heuristic][0]))
             steps.append(int(scenes["step"][row]))
+            rollouts.append(int(scenes["rollout"][row]))
             best.append(gain.max())
             uniform_mean.append(gain[who == uniform].mean() if (who == uniform).any() else np.nan)
-    pairs, steps = np.asarray(firsts), np.asarray(steps)
+    pairs, steps, rollouts = np.asarray(firsts), np.asarray(steps), np.asarray(rollouts)
     proposer_sha = store.attrs.get("generation", {}).get("checkpoint_sha256", "unrecorded")
     lines = [f"{store_path}, label {label}: {len(pairs)} states with both policies' pulls; the action field's "
              f"proposals by checkpoint {proposer_sha}{' (the shipped one)' if proposer_sha == _shipped_sha() else ''}",
@@ -68,6 +69,16 @@ def report(store_path: Path, label: str) -> list[str]:
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
             lines.append(f"| {sel.sum()} | {lo}-{hi} | {_mean_se(a)} | {_mean_se(h)} | {_mean_se(a - h)} |")
+    # The network's own rollouts reach its trial states, but without the trial's repeat rule (a pull that
+    # gained too little is not tried again where it was): there its first pick may be one a trial would skip.
+    lines += ["", "| states | reached by | action field's pick | heuristic's pick | paired difference |",
+              "| --- | --- | --- | --- | --- |"]
+    for code, name in enumerate(ROLLOUTS):
+        sel = rollouts == code
+        if sel.sum() > 1:
+            a, h = pairs[sel, 0], pairs[sel, 1]
+            lines.append(f"| {sel.sum()} | {'a fresh crumple' if name == 'none' else name + ' rollout'} | {_mean_se(a)} | "
+                         f"{_mean_se(h)} | {_mean_se(a - h)} |")
     lines += ["", "Mean gain by rank among a policy's own pulls (1 = the one it executes):"]
     for proposer, ranks in by_rank.items():
         lines.append(f"  {PROPOSERS[proposer]:<13} " + "  ".join(f"{k + 1}: {_mean_se(np.asarray(r))}" for k, r in enumerate(ranks) if len(r) > 1))

@@ -36,6 +36,7 @@ def test_the_picks_are_each_policys_first_pull_paired_by_state(tmp_path) -> None
     diff = np.array([0.04, -0.01, 0.02])
     assert f"| 3 | 0-9 | +0.0333 ± {np.std([0.05, 0.03, 0.02], ddof=1) / np.sqrt(3):.4f} |" in text
     assert f"+{diff.mean():.4f} ± {diff.std(ddof=1) / np.sqrt(3):.4f} |" in text
+    assert "| 3 | a fresh crumple | +0.0333" in text  # every state here has rollout "none"
     assert "action_field  1: +0.0333" in text  # rank 2 has one pull: no standard error, not shown
     assert "the state's best of all its pulls +0.1200" in text  # (0.30 + 0.04 + 0.02) / 3
 
