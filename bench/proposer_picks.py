@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from policies.action_field import DEFAULT_CHECKPOINT
+from policies.inference import file_digest
 from policies.store import PROPOSERS, ROLLOUTS, DataStore
 
 STEP_BANDS = ((0, 0), (1, 3), (4, 9))
@@ -24,15 +26,6 @@ STEP_BANDS = ((0, 0), (1, 3), (4, 9))
 
 def _mean_se(values: np.ndarray) -> str:
     return f"{values.mean():+.4f} ± {values.std(ddof=1) / np.sqrt(len(values)):.4f}"
-
-
-def _shipped_sha() -> str:
-    """The first 16 hex digits of the shipped action field's SHA-256, as stores record their proposer's."""
-    import hashlib
-
-    from policies.action_field import DEFAULT_CHECKPOINT
-
-    return hashlib.sha256(Path(DEFAULT_CHECKPOINT).read_bytes()).hexdigest()[:16]
 
 
 def report(store_path: Path, label: str) -> list[str]:
@@ -62,7 +55,7 @@ def report(store_path: Path, label: str) -> list[str]:
     pairs, steps, rollouts = np.asarray(firsts), np.asarray(steps), np.asarray(rollouts)
     proposer_sha = store.attrs.get("generation", {}).get("checkpoint_sha256", "unrecorded")
     lines = [f"{store_path}, label {label}: {len(pairs)} states with both policies' pulls; the action field's "
-             f"proposals by checkpoint {proposer_sha}{' (the shipped one)' if proposer_sha == _shipped_sha() else ''}",
+             f"proposals by checkpoint {proposer_sha}{' (the shipped one)' if proposer_sha == file_digest(DEFAULT_CHECKPOINT) else ''}",
              "", "| states | step | action field's pick | heuristic's pick | paired difference |", "| --- | --- | --- | --- | --- |"]
     for lo, hi in ((0, 9), *STEP_BANDS):
         sel = (steps >= lo) & (steps <= hi)

@@ -63,16 +63,18 @@ def main() -> None:
                         physics_changes=shared["physics changes"])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=args.out.parent) as tmp:
+        # What the folder's report writer names each file -> its name here.
         if task == "align":
             write_alignment_reports(Path(tmp), rows, config)
-            written = {"results.md": args.out.with_suffix(".md"), "iou_vs_step.png": f"{args.out.name}_iou_vs_step.png"}
+            kept = {"results.md": f"{args.out.name}.md", "iou_vs_step.png": f"{args.out.name}_iou_vs_step.png"}
         else:
             write_reports(Path(tmp), rows, config)
-            written = {"paper_tables.md": f"{args.out.name}_paper_tables.md",
-                       "coverage_vs_step.png": f"{args.out.name}_coverage_vs_step.png"}
-        for name, target in written.items():
-            shutil.move(Path(tmp) / name, args.out.parent / Path(target).name)
-    print((args.out.parent / Path(next(iter(written.values()))).name).read_text())
+            kept = {"paper_tables.md": f"{args.out.name}_paper_tables.md",
+                    "coverage_vs_step.png": f"{args.out.name}_coverage_vs_step.png"}
+        for name, target in kept.items():
+            shutil.move(Path(tmp) / name, args.out.parent / target)
+    table = next(iter(kept.values()))
+    print((args.out.parent / table).read_text())
 
 
 if __name__ == "__main__":

@@ -47,7 +47,7 @@ from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
 from policies.targets import iou, target_mask
 from robot_app.oracle import (OracleArm, OracleConfig, Outcome, Proposer, PullTrier, camera_d_range_px,
-                              in_view_coverage)
+                              in_view_coverage, policy_pixel_px)
 
 MAX_ROLLOUT_STEPS = 9  # a trial decides at steps 0-9
 RANKINGS = ("in_view", "projected")
@@ -140,7 +140,7 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
     proposer = Proposer(config.candidates, field_policy, heuristic, camera_d_range_px(cell, spec))
     proposer.reseed(seed)
     rng = np.random.default_rng([seed, 13])
-    scale = camera.intrinsics.width / spec.width
+    scale = policy_pixel_px(cell, spec)
     target = target_mask(cell.outline, spec.intrinsics(camera.intrinsics), camera.T_base_camera)
     records: list[SceneRecord] = []
     try:
