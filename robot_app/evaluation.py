@@ -195,11 +195,18 @@ def stale_policies(out: Path, weights: dict[str, str]) -> dict[str, str]:
     return _stale(before, read_results(out), weights)
 
 
+def set_aside_config(settings: dict, policy: str) -> dict:
+    """The settings of a set-aside folder: OUT's own, narrowed to ``policy`` and the weights it ran with."""
+    return {**settings, "policies": [policy], "weights": {k: v for k, v in settings.get("weights", {}).items() if k == policy}}
+
+
 def set_aside(out: Path, policy: str, tag: str) -> int:
     """Move ``policy``'s rows and trial folders to OUT/replaced/TAG/; return the rows moved.
 
     The rows are written there before they leave results.jsonl, and that
     file is replaced in one rename, so a kill at any point loses nothing.
+    OUT's settings go with them (``set_aside_config``), so that ``compare``
+    and the tables still read the old rows as an evaluation of their own.
     """
     out = Path(out)
     rows = read_results(out)
@@ -208,6 +215,10 @@ def set_aside(out: Path, policy: str, tag: str) -> int:
         return 0
     dest = out / "replaced" / tag
     (dest / "trials").mkdir(parents=True, exist_ok=True)
+    settings = out / "config.json"
+    if settings.exists() and not (dest / "config.json").exists():
+        aside = set_aside_config(json.loads(settings.read_text()), policy)
+        (dest / "config.json").write_text(json.dumps(aside, indent=2))
     with (dest / RESULTS_NAME).open("a") as fh:
         fh.writelines(json.dumps(r) + "\n" for r in moved)
         fh.flush()

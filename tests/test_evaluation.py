@@ -131,6 +131,10 @@ def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_
     assert sorted(p.name for p in (aside / "trials").iterdir()) == ["tshirt_hard_1_action_field", "tshirt_hard_2_action_field"]
     assert not trial_folder(tmp_path, rows[0]).exists() and trial_folder(tmp_path, rows[2]).exists()
     check_resumable(tmp_path, EvalConfig(policies=("action_field", "heuristic")), {"action_field": "bbbb"})
+    # The old rows stay an evaluation of their own: settings and weights they were made with.
+    kept = json.loads((aside / "config.json").read_text())
+    assert kept["weights"] == {"action_field": "aaaa"} and kept["policies"] == ["action_field"]
+    assert kept["physics_version"] == PHYSICS_VERSION and kept["max_actions"] == 10
 
 
 def test_eval_writes_the_weights_it_used(tmp_path):
