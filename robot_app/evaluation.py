@@ -197,7 +197,8 @@ def stale_policies(out: Path, weights: dict[str, str]) -> dict[str, str]:
 
 def set_aside_config(settings: dict, policy: str) -> dict:
     """The settings of a set-aside folder: OUT's own, narrowed to ``policy`` and the weights it ran with."""
-    return {**settings, "policies": [policy], "weights": {k: v for k, v in settings.get("weights", {}).items() if k == policy}}
+    weights = {name: digest for name, digest in settings.get("weights", {}).items() if name == policy}
+    return {**settings, "policies": [policy], "weights": weights}
 
 
 def set_aside(out: Path, policy: str, tag: str) -> int:
@@ -218,7 +219,9 @@ def set_aside(out: Path, policy: str, tag: str) -> int:
     settings = out / "config.json"
     if settings.exists() and not (dest / "config.json").exists():
         aside = set_aside_config(json.loads(settings.read_text()), policy)
-        (dest / "config.json").write_text(json.dumps(aside, indent=2))
+        tmp = dest / "config.json.tmp"
+        tmp.write_text(json.dumps(aside, indent=2))
+        os.replace(tmp, dest / "config.json")  # whole or absent, as the rows are
     with (dest / RESULTS_NAME).open("a") as fh:
         fh.writelines(json.dumps(r) + "\n" for r in moved)
         fh.flush()
