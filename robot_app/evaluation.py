@@ -197,8 +197,15 @@ def stale_policies(out: Path, weights: dict[str, str]) -> dict[str, str]:
 
 def set_aside_config(settings: dict, policy: str) -> dict:
     """The settings of a set-aside folder: OUT's own, narrowed to ``policy`` and the weights it ran with."""
-    weights = {name: digest for name, digest in settings.get("weights", {}).items() if name == policy}
-    return {**settings, "policies": [policy], "weights": weights}
+    weights = settings.get("weights", {})
+    return {**settings, "policies": [policy], "weights": {policy: weights[policy]} if policy in weights else {}}
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a rename: a kill leaves the old file or the new one, never half."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def set_aside(out: Path, policy: str, tag: str) -> int:
@@ -219,9 +226,7 @@ def set_aside(out: Path, policy: str, tag: str) -> int:
     settings = out / "config.json"
     if settings.exists() and not (dest / "config.json").exists():
         aside = set_aside_config(json.loads(settings.read_text()), policy)
-        tmp = dest / "config.json.tmp"
-        tmp.write_text(json.dumps(aside, indent=2))
-        os.replace(tmp, dest / "config.json")  # whole or absent, as the rows are
+        _write_whole(dest / "config.json", json.dumps(aside, indent=2))
     with (dest / RESULTS_NAME).open("a") as fh:
         fh.writelines(json.dumps(r) + "\n" for r in moved)
         fh.flush()
@@ -230,9 +235,7 @@ def set_aside(out: Path, policy: str, tag: str) -> int:
         folder = trial_folder(out, row)
         if folder.exists():
             folder.rename(dest / "trials" / folder.name)
-    tmp = out / (RESULTS_NAME + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows if r["policy"] != policy))
-    os.replace(tmp, out / RESULTS_NAME)
+    _write_whole(out / RESULTS_NAME, "".join(json.dumps(r) + "\n" for r in rows if r["policy"] != policy))
     return len(moved)
 
 
