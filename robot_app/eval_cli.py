@@ -21,7 +21,11 @@ def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
 def eval_cmd(
     out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("runs/eval"),
     policies: Annotated[str, typer.Option(help="Comma-separated: action_field (mirror-averaged), action_field_single (one image), spatial_action_map, heuristic, random, oracle (best of 16 tried pulls; ~12 s a step), oracle_expected (the oracle's pulls ranked by 3 nudged copies each; ~4x the oracle's time).")] = "action_field,heuristic,random",
-    categories: Annotated[str, typer.Option(help="Comma-separated garment categories.")] = "long_sleeve,tshirt",
+    categories: Annotated[Optional[str], typer.Option(
+        help="Comma-separated garment categories (default long_sleeve,tshirt; none when --garment-file is given).")] = None,
+    garment_file: Annotated[Optional[list[Path]], typer.Option(
+        help="An outline of your own (JSON polygon in metres, as run-trial takes), evaluated as a category named "
+             "by the file's stem; repeat for several.")] = None,
     difficulties: Annotated[str, typer.Option(help="Comma-separated: hard, easy.")] = "hard",
     scenes: Annotated[int, typer.Option(help="Scenes per category and difficulty.")] = 30,
     first_seed: Annotated[int, typer.Option(help="First scene seed (evaluation seeds start at 1,000,000).")] = 1_000_000,
@@ -54,14 +58,21 @@ def eval_cmd(
 
     from trials.stopping import StopRule
 
+    from robot_app.evaluation import outline_categories
+
     align = check_task(task) == "align"
+    garment_files, garment_digests = outline_categories(garment_file or [])
+    if categories is None:
+        categories = "" if garment_files else "long_sleeve,tshirt"
     default = StopRule.for_task(task)
     max_actions = default.max_actions if max_actions is None else max_actions
     plateau_actions = default.plateau_actions if plateau_actions is None else plateau_actions
     config = EvalConfig(
         task=task,
         policies=_names(policies, POLICIES, "policy"),
-        categories=_names(categories, tuple(CATEGORIES), "category"),
+        categories=(_names(categories, tuple(CATEGORIES), "category") if categories or not garment_files else ())
+        + tuple(garment_files),
+        garment_files=garment_files, garment_digests=garment_digests,
         difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
         scenes=scenes, first_seed=first_seed, max_actions=max_actions, plateau_actions=plateau_actions,
         repeat_radius_px=repeat_radius_px,

@@ -17,7 +17,7 @@ import json
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +61,10 @@ class EvalConfig:
     # Changes to today's physics, "KEY=VALUE ..." (mock_hardware/physics.py physics_with), to see what another
     # cell would give; "" is today's cell, the one every store and table is made on.
     physics_changes: str = ""
+    # Users' outline files, each evaluated as a category of its own named by the file's stem: name -> path,
+    # and name -> the sha256 of the file (a folder resumes an outline only with the same content).
+    garment_files: dict[str, str] = field(default_factory=dict)
+    garment_digests: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from drivers.errors import ConfigError
@@ -79,6 +83,28 @@ class EvalConfig:
         seeds = range(self.first_seed, self.first_seed + self.scenes)
         check_split(seeds, "eval")
         return [(c, d, s) for c in self.categories for d in self.difficulties for s in seeds]
+
+
+def outline_categories(paths: Iterable[Path]) -> tuple[dict[str, str], dict[str, str]]:
+    """Check users' outline files and name each by its stem: (name -> path, name -> sha256 of the file)."""
+    from drivers.errors import ConfigError
+    from mock_hardware.garments import CATEGORIES, load_outline_file
+    from mock_hardware.scene import SimCameraConfig
+
+    files: dict[str, str] = {}
+    digests: dict[str, str] = {}
+    for path in map(Path, paths):
+        load_outline_file(path, max_extent_m=SimCameraConfig().view_extent_m)  # a clear error for a bad file
+        name = path.stem
+        if name in CATEGORIES:
+            raise ConfigError(f"garment file {path} is named like the catalogue's {name!r}; rename the file "
+                              "(its stem names its rows)")
+        if name in files:
+            raise ConfigError(f"garment files {files[name]} and {path} share the name {name!r}; rename one "
+                              "(a file's stem names its rows)")
+        files[name] = str(path)
+        digests[name] = _sha256(path)[:16]
+    return files, digests
 
 
 def _key(row: dict) -> tuple:
@@ -169,6 +195,12 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
             now = getattr(config, key)
             shown = (repr(previous), repr(now)) if isinstance(now, str) else (previous, now)  # '' must show
             raise ConfigError(f"{out} holds results made with {key}={shown[0]}, not {shown[1]}; {advice}")
+    done_on = {r["category"] for r in rows}
+    for name, digest in config.garment_digests.items():
+        old = before.get("garment_digests", {}).get(name)
+        if name in done_on and old not in (None, digest):
+            raise ConfigError(f"{out} holds results on another outline named {name!r} (sha256 {old}, now {digest}); "
+                              "rename the changed file or choose another --out")
     stale = _stale(before.get("weights", {}), rows, weights)
     if stale:
         name, old = next(iter(stale.items()))
@@ -265,9 +297,11 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     from trials.stopping import StopRule
 
     category, difficulty, seed = job
-    cell = make_sim_cell(category, None, difficulty, seed, config.vertices, physics=config.physics())
+    garment_file = config.garment_files.get(category)
+    garment_file = Path(garment_file) if garment_file else None
+    cell = make_sim_cell(category, garment_file, difficulty, seed, config.vertices, physics=config.physics())
     start = cell.snapshot()
-    setup = SimTrialSetup(garment=category, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
+    setup = SimTrialSetup(garment=category, garment_file=garment_file, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
                           target_pose=scene_target_pose(cell, seed) if config.targets == "random" else None)
     if config.task == "align":
         stop = StopRule.for_alignment(config.max_actions, config.plateau_epsilon, config.plateau_actions)
@@ -329,7 +363,9 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     previous = check_resumable(out, config, weights)
     # Keep the hashes of policies run before but not named this time.
     weights = {**previous.get("weights", {}), **weights}
-    (out / "config.json").write_text(json.dumps({**asdict(config), "weights": weights}, indent=2))
+    # The same for the outline files of earlier runs, so that a changed file is refused later too.
+    outlines = {key: {**previous.get(key, {}), **getattr(config, key)} for key in ("garment_files", "garment_digests")}
+    (out / "config.json").write_text(json.dumps({**asdict(config), **outlines, "weights": weights}, indent=2))
     path = out / RESULTS_NAME
     if path.exists() and path.stat().st_size and not path.read_bytes().endswith(b"\n"):
         with path.open("a") as fh:
@@ -395,8 +431,9 @@ def _row_from_record(row: dict, folder: Path, config: EvalConfig) -> dict | None
     if not record.finished or "coverages" not in record.end:
         return None
     start = record.start
+    category = "custom" if row["category"] in config.garment_files else row["category"]  # as the record has it
     if (start.get("policy"), start.get("category"), start.get("difficulty"), start.get("seed"),
-            start.get("task", "smooth")) != (row["policy"], row["category"], row["difficulty"], row["seed"], config.task):
+            start.get("task", "smooth")) != (row["policy"], category, row["difficulty"], row["seed"], config.task):
         return None
     weights = checkpoint_path(row["policy"], config)
     if weights is not None and weights.exists() and weights.stat().st_mtime > float(record.end.get("time", 0.0)):

@@ -288,3 +288,45 @@ def test_a_trial_recorded_before_its_policys_weights_were_written_is_not_read_ba
                                                      "stop_reason": "10 actions made", "decision_ms": [20.0]}
     os.utime(weights, (1100.0, 1100.0))  # retrained since: another model's trial
     assert _row_from_record(row, folder, config) is None
+
+
+def test_an_outline_file_is_a_category_of_its_own_and_a_changed_file_is_refused(tmp_path, monkeypatch):
+    import robot_app.evaluation as evaluation
+    from robot_app.evaluation import outline_categories
+
+    outline = tmp_path / "apron.json"
+    outline.write_text(json.dumps({"name": "apron", "polygon_m": [[0, 0], [0.4, 0], [0.35, 0.45], [0.05, 0.45]]}))
+    files, digests = outline_categories([outline])
+    assert files == {"apron": str(outline)} and len(digests["apron"]) == 16
+    out = tmp_path / "eval"
+    config = EvalConfig(policies=("heuristic",), categories=("apron",), garment_files=files, garment_digests=digests,
+                        difficulties=("easy",), scenes=1, max_actions=1, plateau_actions=0, workers=1, vertices=200)
+    (row,) = evaluate(out, config)
+    assert row["category"] == "apron" and len(row["coverages"]) == 2
+    # Its area, not a catalogue garment's, is what coverage divides by: the flat outline covers about all of it.
+    assert 0.2 < row["coverages"][-1] <= 1.05
+
+    # The row lost: read back from the trial's record (which names the outline's category "custom").
+    (out / RESULTS_NAME).write_text("")
+    with monkeypatch.context() as patch:
+        patch.setattr(evaluation, "_worker", lambda job: pytest.fail(f"ran {job[0]} again"))
+        assert evaluate(out, config) == [row]
+
+    outline.write_text(json.dumps({"polygon_m": [[0, 0], [0.5, 0], [0.5, 0.3], [0, 0.3]]}))
+    changed = replace(config, garment_digests=outline_categories([outline])[1])
+    with pytest.raises(ConfigError, match="another outline named 'apron'"):
+        evaluate(out, changed)
+    # A run of catalogue scenes in between keeps the outline's digest: the changed file is still refused after it.
+    evaluate(out, replace(config, categories=("towel",), garment_files={}, garment_digests={}))
+    assert json.loads((out / "config.json").read_text())["garment_digests"] == digests
+    with pytest.raises(ConfigError, match="another outline named 'apron'"):
+        evaluate(out, changed)
+
+    catalogue_name = tmp_path / "towel.json"
+    catalogue_name.write_text(outline.read_text())
+    with pytest.raises(ConfigError, match="named like the catalogue"):
+        outline_categories([catalogue_name])
+    with pytest.raises(ConfigError, match="share the name"):
+        outline_categories([outline, tmp_path / "eval" / ".." / "apron.json"])
+    with pytest.raises(Exception, match="does not exist"):
+        outline_categories([tmp_path / "missing.json"])
