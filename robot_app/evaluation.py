@@ -297,8 +297,8 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     from trials.stopping import StopRule
 
     category, difficulty, seed = job
-    garment_file = config.garment_files.get(category)
-    garment_file = Path(garment_file) if garment_file else None
+    outline_file = config.garment_files.get(category)  # None: a catalogue garment
+    garment_file = Path(outline_file) if outline_file else None
     cell = make_sim_cell(category, garment_file, difficulty, seed, config.vertices, physics=config.physics())
     start = cell.snapshot()
     setup = SimTrialSetup(garment=category, garment_file=garment_file, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
