@@ -156,5 +156,5 @@ def compare_cmd(
     typer.echo(f"| task | scenes | {a} | {b} | paired difference |")
     typer.echo("| --- | --- | --- | --- | --- |")
     for r in rows:
-        typer.echo(f"| {r.category} {r.difficulty} | {r.n} | {r.mean_a:.3f} | {r.mean_b:.3f} | "
+        typer.echo(f"| {f'{r.category} {r.difficulty}'.strip()} | {r.n} | {r.mean_a:.3f} | {r.mean_b:.3f} | "
                    f"{r.difference:+.3f} ± {r.se:.3f} |")

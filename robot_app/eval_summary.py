@@ -257,7 +257,7 @@ class PairedDifference:
 def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict], policy_b: str,
                           metric: str = "coverages") -> list[PairedDifference]:
     """Final coverage (``metric="ious"``: final IoU) of two policies over the scenes both finished,
-    by category and difficulty.
+    by category and difficulty, then over all of them (category "all") where there are several.
 
     The rows may come from two folders: a scene is (category, difficulty, seed) on the
     cell both folders name, so the same seed is the same crumpled state.
@@ -266,12 +266,16 @@ def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict],
         return {(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
                 for r in rows if r["policy"] == policy and metric in r}
 
-    a, b = finals(rows_a, policy_a), finals(rows_b, policy_b)
-    out = []
-    for task in sorted({k[:2] for k in a.keys() & b.keys()}):
-        keys = sorted(k for k in a.keys() & b.keys() if k[:2] == task)
+    def paired(keys: list[tuple], category: str, difficulty: str) -> PairedDifference:
         diff = np.array([a[k] - b[k] for k in keys])
         se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
-        out.append(PairedDifference(task[0], task[1], len(keys), float(np.mean([a[k] for k in keys])),
-                                    float(np.mean([b[k] for k in keys])), float(diff.mean()), se))
+        return PairedDifference(category, difficulty, len(keys), float(np.mean([a[k] for k in keys])),
+                                float(np.mean([b[k] for k in keys])), float(diff.mean()), se)
+
+    a, b = finals(rows_a, policy_a), finals(rows_b, policy_b)
+    shared = sorted(a.keys() & b.keys())
+    tasks = sorted({k[:2] for k in shared})
+    out = [paired([k for k in shared if k[:2] == task], *task) for task in tasks]
+    if len(tasks) > 1:
+        out.append(paired(shared, "all", ""))
     return out

@@ -330,3 +330,21 @@ def test_an_outline_file_is_a_category_of_its_own_and_a_changed_file_is_refused(
         outline_categories([outline, tmp_path / "eval" / ".." / "apron.json"])
     with pytest.raises(Exception, match="does not exist"):
         outline_categories([tmp_path / "missing.json"])
+
+
+def test_paired_differences_over_several_tasks_end_with_all_of_their_scenes_pooled():
+    from robot_app.eval_summary import paired_final_coverage
+
+    def rows(policy, category, finals):
+        return [{"policy": policy, "category": category, "difficulty": "hard", "seed": s, "coverages": [0.3, f]}
+                for s, f in enumerate(finals)]
+
+    a = rows("x", "tshirt", [0.6, 0.7]) + rows("x", "towel", [0.8, 0.9, 1.0])
+    b = rows("y", "tshirt", [0.5, 0.5]) + rows("y", "towel", [0.8, 0.8, 0.8])
+    towel, tshirt, pooled = paired_final_coverage(a, "x", b, "y")  # tasks in name order, then all
+    assert (towel.category, tshirt.category, pooled.category) == ("towel", "tshirt", "all")
+    assert tshirt.difference == pytest.approx(0.15) and towel.difference == pytest.approx(0.1)
+    diffs = [0.1, 0.2, 0.0, 0.1, 0.2]
+    assert pooled.n == 5 and pooled.difference == pytest.approx(np.mean(diffs))
+    assert pooled.se == pytest.approx(np.std(diffs, ddof=1) / np.sqrt(5))
+    assert len(paired_final_coverage(a[:2], "x", b[:2], "y")) == 1  # one task: no pooled row
