@@ -62,16 +62,17 @@ def eval_cmd(
 
     align = check_task(task) == "align"
     garment_files, garment_digests = outline_categories(garment_file or [])
-    if categories is None:
-        categories = "" if garment_files else "long_sleeve,tshirt"
+    if categories is None:  # by default the catalogue's first two garments, unless outline files are given
+        catalogue: tuple[str, ...] = () if garment_files else ("long_sleeve", "tshirt")
+    else:
+        catalogue = _names(categories, tuple(CATEGORIES), "category")
     default = StopRule.for_task(task)
     max_actions = default.max_actions if max_actions is None else max_actions
     plateau_actions = default.plateau_actions if plateau_actions is None else plateau_actions
     config = EvalConfig(
         task=task,
         policies=_names(policies, POLICIES, "policy"),
-        categories=(_names(categories, tuple(CATEGORIES), "category") if categories or not garment_files else ())
-        + tuple(garment_files),
+        categories=catalogue + tuple(garment_files),
         garment_files=garment_files, garment_digests=garment_digests,
         difficulties=_names(difficulties, ("hard", "easy"), "difficulty"),
         scenes=scenes, first_seed=first_seed, max_actions=max_actions, plateau_actions=plateau_actions,

@@ -348,3 +348,31 @@ def test_paired_differences_over_several_tasks_end_with_all_of_their_scenes_pool
     assert pooled.n == 5 and pooled.difference == pytest.approx(np.mean(diffs))
     assert pooled.se == pytest.approx(np.std(diffs, ddof=1) / np.sqrt(5))
     assert len(paired_final_coverage(a[:2], "x", b[:2], "y")) == 1  # one task: no pooled row
+
+
+def test_eval_runs_only_the_outline_files_it_is_given_unless_categories_are_named(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import robot_app.evaluation as evaluation
+    from robot_app.cli import app
+
+    outline = tmp_path / "apron.json"
+    outline.write_text(json.dumps({"polygon_m": [[0, 0], [0.4, 0], [0.35, 0.45], [0.05, 0.45]]}))
+    ran: list[str] = []
+
+    def fake_scene(job):  # the wiring is tested here; the physics of an outline scene in the test above
+        (category, difficulty, seed), config, todo, _ = job
+        ran.append(category)
+        assert config.garment_files.get(category, str(outline)) == str(outline)
+        return [{"policy": p, "category": category, "difficulty": difficulty, "seed": seed, "coverages": [0.5, 0.6],
+                 "actions": 1, "stop_reason": "max actions", "decision_ms": [1.0]} for p in todo]
+
+    monkeypatch.setattr(evaluation, "_worker", fake_scene)
+    common = ["eval", "--policies", "heuristic", "--scenes", "1", "--workers", "1", "--garment-file", str(outline)]
+    result = CliRunner().invoke(app, common + ["--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    assert ran == ["apron"] and "apron hard" in (tmp_path / "a" / "results.md").read_text()
+    ran.clear()
+    result = CliRunner().invoke(app, common + ["--categories", "towel", "--out", str(tmp_path / "b")])
+    assert result.exit_code == 0, result.output
+    assert ran == ["towel", "apron"]
