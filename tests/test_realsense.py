@@ -72,9 +72,14 @@ def test_bad_recordings_give_clear_errors(tmp_path, sim_frames):
 
 
 def test_a_source_that_stops_delivering_frames_times_out_with_an_error(tmp_path, sim_frames):
-    path = write_recording(tmp_path / "one.db3", sim_frames[:1])
-    # Long enough for the first frame on a loaded machine (300 ms missed it once beside the suite).
+    path = write_recording(tmp_path / "three.db3", sim_frames)
+    # Long enough for a frame on a loaded machine (300 ms missed one once beside the suite). Playback may hold
+    # back the last frameset (beside the suite it once held the only one of a one-frame file), so the test asks
+    # for frames until the recording runs dry: at least the first arrives, then the clear error, never a hang.
+    captured = 0
     with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=2000)) as camera:
-        camera.capture()
         with pytest.raises(CameraError, match="no frame .* within 2000 ms"):
-            camera.capture()
+            for _ in range(len(sim_frames) + 1):
+                camera.capture()
+                captured += 1
+    assert 1 <= captured <= len(sim_frames)
