@@ -195,12 +195,11 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
             now = getattr(config, key)
             shown = (repr(previous), repr(now)) if isinstance(now, str) else (previous, now)  # '' must show
             raise ConfigError(f"{out} holds results made with {key}={shown[0]}, not {shown[1]}; {advice}")
-    done_on = {r["category"] for r in rows}
-    for name, digest in config.garment_digests.items():
-        old = before.get("garment_digests", {}).get(name)
-        if name in done_on and old not in (None, digest):
-            raise ConfigError(f"{out} holds results on another outline named {name!r} (sha256 {old}, now {digest}); "
-                              "rename the changed file or choose another --out")
+    changed = _changed(before.get("garment_digests", {}), config.garment_digests, {r["category"] for r in rows})
+    if changed:
+        name, old = next(iter(changed.items()))
+        raise ConfigError(f"{out} holds results on another outline named {name!r} (sha256 {old}, now "
+                          f"{config.garment_digests[name]}); rename the changed file or choose another --out")
     stale = _stale(before.get("weights", {}), rows, weights)
     if stale:
         name, old = next(iter(stale.items()))
@@ -212,8 +211,12 @@ def check_resumable(out: Path, config: EvalConfig, weights: dict[str, str]) -> d
 
 def _stale(before: dict[str, str], rows: list[dict], weights: dict[str, str]) -> dict[str, str]:
     """Policies with finished trials made by other weights than ``weights``: name -> old hash."""
-    done = {r["policy"] for r in rows if "coverages" in r}
-    return {n: before[n] for n, digest in weights.items() if n in done and before.get(n) not in (None, digest)}
+    return _changed(before, weights, {r["policy"] for r in rows if "coverages" in r})
+
+
+def _changed(before: dict[str, str], now: dict[str, str], done: set[str]) -> dict[str, str]:
+    """Names in ``done`` whose recorded hash in ``before`` is not the one in ``now``: name -> old hash."""
+    return {n: before[n] for n, digest in now.items() if n in done and before.get(n) not in (None, digest)}
 
 
 def trial_folder(out: Path, row: dict) -> Path:
