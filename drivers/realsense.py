@@ -6,7 +6,7 @@ scale; the colour intrinsics and distortion go into every ``Frame``.
 Every wait has a time-out that becomes a CameraError. Recorded files:
 ``.db3`` (ROS 2 bag, what current librealsense writes) and ``.bag`` (ROS 1,
 older versions) are opened the same way; in playback a frameset is used
-only when its colour and depth frame numbers agree.
+only when its colour and depth were taken within one frame period.
 """
 
 from __future__ import annotations
@@ -204,7 +204,7 @@ class RealSenseCamera(ConnectedInWith):
             colour, depth = frames.get_color_frame(), frames.get_depth_frame()
             if not colour or not depth:
                 continue
-            if self.config.playback_file is not None and colour.get_frame_number() != depth.get_frame_number():
+            if self.config.playback_file is not None and not _same_instant(colour, depth):
                 continue
             rgb = np.asanyarray(colour.get_data()).copy()
             if rgb.ndim == 3 and rgb.shape[2] == 3 and str(colour.get_profile().format()) == "format.bgr8":
@@ -213,3 +213,12 @@ class RealSenseCamera(ConnectedInWith):
             return Frame(rgb, depth_m, self.intrinsics, float(colour.get_timestamp()) / 1000.0,
                          int(colour.get_frame_number()), self.serial)
         raise CameraError("colour and depth frames never matched in 10 framesets; the recording may be damaged")
+
+
+def _same_instant(colour, depth) -> bool:
+    """Whether a played-back colour and depth frame were taken together: within one frame period.
+
+    Not by frame number: a camera counts its colour and depth frames separately.
+    """
+    period_ms = 1000.0 / max(1, colour.get_profile().fps())
+    return abs(colour.get_timestamp() - depth.get_timestamp()) <= period_ms

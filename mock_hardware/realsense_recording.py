@@ -9,7 +9,9 @@ that the driver's alignment has real work to do.
 
 from __future__ import annotations
 
+import sqlite3
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +36,39 @@ def write_recording(
     serial: str = "SIM00001",
     depth_scale: int = 1,
     include_depth: bool = True,
+    depth_number_offset: int = 0,
 ) -> Path:
-    """Record ``frames`` (colour + depth) to ``path`` (.db3); depth downsampled by ``depth_scale``."""
+    """Record ``frames`` (colour + depth) to ``path`` (.db3); depth downsampled by ``depth_scale``.
+
+    ``depth_number_offset`` numbers the depth frames apart from the colour ones, as a real camera does.
+
+    The recorder writes from its own thread and drops what it has not written when its sensors stop, so on a
+    loaded machine a file could end a frame short; the file is read back and written again, given more time,
+    until it holds every frame.
+    """
+    path = Path(path)
+    streams = 2 if include_depth else 1
+    for settle_s in (0.1, 0.5, 2.0):
+        _record_once(path, frames, serial, depth_scale, include_depth, depth_number_offset, settle_s)
+        if recorded_image_frames(path) == [len(frames)] * streams:
+            return path
+    raise RuntimeError(f"{path} holds {recorded_image_frames(path)} image frames per stream, not {len(frames)}, "
+                       "after three tries; the machine may be too loaded to record")
+
+
+def recorded_image_frames(path: Path) -> list[int]:
+    """How many image frames each stream of a ROS 2 bag (.db3) holds, read from its sqlite tables."""
+    with closing(sqlite3.connect(path)) as db:
+        rows = db.execute("SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON m.topic_id = t.id "
+                          "WHERE t.name LIKE '%/image/data%' GROUP BY t.name ORDER BY t.name").fetchall()
+    return [count for _, count in rows]
+
+
+def _record_once(path: Path, frames: list[Frame], serial: str, depth_scale: int, include_depth: bool,
+                 depth_number_offset: int, settle_s: float) -> None:
     import pyrealsense2 as rs
 
-    path = Path(path)
+    path.unlink(missing_ok=True)
     first = frames[0]
     colour_intr = first.intrinsics
     dw, dh = colour_intr.width // depth_scale, colour_intr.height // depth_scale
@@ -87,14 +117,13 @@ def write_recording(
             sw.stride = pixels.shape[1] * sw.bpp
             sw.timestamp = number * 1000.0 / 30.0
             sw.domain = rs.timestamp_domain.hardware_clock
-            sw.frame_number = number
+            sw.frame_number = number + (depth_number_offset if kind == "depth" else 0)
             sw.profile = profile.as_video_stream_profile()
             if kind == "depth":
                 sw.depth_units = DEPTH_UNITS_M
             sensor.on_video_frame(sw)
-    time.sleep(0.1)  # the recorder writes from its own thread
+    time.sleep(settle_s)  # the recorder writes from its own thread
     for sensor, _, _ in sensors:
         sensor.stop()
         sensor.close()
     del recorder  # closing the recorder finalises the file
-    return path

@@ -8,7 +8,7 @@ from mock_hardware.cell import SimCell
 from mock_hardware.crumple import crumple
 from mock_hardware.drivers import MockCamera
 from mock_hardware.garments import catalogue_outline
-from mock_hardware.realsense_recording import write_recording
+from mock_hardware.realsense_recording import recorded_image_frames, write_recording
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def sim_frames():
 
 def test_playback_gives_the_recorded_pixels_depth_in_metres_and_intrinsics(tmp_path, sim_frames):
     path = write_recording(tmp_path / "sim.db3", sim_frames, serial="SIM42")
-    with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=500)) as camera:
+    with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
         assert camera.serial == "SIM42"
         assert camera.depth_scale_m == pytest.approx(0.001)
         got = [camera.capture() for _ in range(len(sim_frames))]
@@ -42,9 +42,19 @@ def test_playback_gives_the_recorded_pixels_depth_in_metres_and_intrinsics(tmp_p
     assert [f.frame_number for f in got] == [0, 1, 2]
 
 
+def test_a_recording_holds_every_frame_and_pairs_by_time_not_frame_number(tmp_path, sim_frames):
+    # A camera counts colour and depth frames separately, so their numbers differ in a real recording.
+    path = write_recording(tmp_path / "offset.db3", sim_frames, depth_number_offset=1000)
+    assert recorded_image_frames(path) == [len(sim_frames)] * 2
+    with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
+        got = [camera.capture() for _ in range(len(sim_frames))]
+    for frame, original in zip(got, sim_frames):
+        assert np.array_equal(frame.rgb, original.rgb)
+
+
 def test_depth_recorded_at_half_resolution_is_aligned_to_colour(tmp_path, sim_frames):
     path = write_recording(tmp_path / "half.db3", sim_frames[:2], depth_scale=2)
-    with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=500)) as camera:
+    with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
         frame = camera.capture()
     original = sim_frames[0]
     assert frame.depth_m.shape == original.rgb.shape[:2]
