@@ -6,7 +6,7 @@ scale; the colour intrinsics and distortion go into every ``Frame``.
 Every wait has a time-out that becomes a CameraError. Recorded files:
 ``.db3`` (ROS 2 bag, what current librealsense writes) and ``.bag`` (ROS 1,
 older versions) are opened the same way; in playback a frameset is used
-only when its colour and depth were taken within one frame period.
+only when its colour and depth were taken within half a frame period.
 """
 
 from __future__ import annotations
@@ -216,9 +216,10 @@ class RealSenseCamera(ConnectedInWith):
 
 
 def _same_instant(colour, depth) -> bool:
-    """Whether a played-back colour and depth frame were taken together: within one frame period.
+    """Whether a played-back colour and depth frame were taken together: less than half a frame period apart
+    (the rule librealsense's syncer matches by; a neighbouring frame is a whole period away).
 
     Not by frame number: a camera counts its colour and depth frames separately.
     """
     period_ms = 1000.0 / max(1, colour.get_profile().fps())
-    return abs(colour.get_timestamp() - depth.get_timestamp()) <= period_ms
+    return abs(colour.get_timestamp() - depth.get_timestamp()) < 0.5 * period_ms
