@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.errors import CameraError
 from drivers.types import CameraIntrinsics, Frame
 
 DEPTH_UNITS_M = 0.001
@@ -52,7 +53,7 @@ def write_recording(
         _record_once(path, frames, serial, depth_scale, include_depth, depth_number_offset, settle_s)
         if recorded_image_frames(path) == [len(frames)] * streams:
             return path
-    raise RuntimeError(f"{path} holds {recorded_image_frames(path)} image frames per stream, not {len(frames)}, "
+    raise CameraError(f"{path} holds {recorded_image_frames(path)} image frames per stream, not {len(frames)}, "
                        "after three tries; the machine may be too loaded to record")
 
 
