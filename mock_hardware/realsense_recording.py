@@ -43,9 +43,9 @@ def write_recording(
 
     ``depth_number_offset`` numbers the depth frames apart from the colour ones, as a real camera does.
 
-    The recorder writes from its own thread and drops what it has not written when its sensors stop, so on a
-    loaded machine a file could end a frame short; the file is read back and written again, given more time,
-    until it holds every frame.
+    The recorder writes from its own thread; sensors stopped before it has written every frame (a loaded
+    machine) may leave the file short, so the file is read back and written again, given more time, until it
+    holds every frame.
     """
     path = Path(path)
     streams = 2 if include_depth else 1
