@@ -51,9 +51,10 @@ def write_recording(
     streams = 2 if include_depth else 1
     for settle_s in (0.1, 0.5, 2.0):
         _record_once(path, frames, serial, depth_scale, include_depth, depth_number_offset, settle_s)
-        if recorded_image_frames(path) == [len(frames)] * streams:
+        counts = recorded_image_frames(path)
+        if counts == [len(frames)] * streams:
             return path
-    raise CameraError(f"{path} holds {recorded_image_frames(path)} image frames per stream, not {len(frames)}, "
+    raise CameraError(f"{path} holds {counts} image frames per stream, not {len(frames)}, "
                        "after three tries; the machine may be too loaded to record")
 
 

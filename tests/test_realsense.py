@@ -83,9 +83,10 @@ def test_bad_recordings_give_clear_errors(tmp_path, sim_frames):
 
 def test_a_source_that_stops_delivering_frames_times_out_with_an_error(tmp_path, sim_frames):
     path = write_recording(tmp_path / "three.db3", sim_frames)
-    # Long enough for a frame on a loaded machine (300 ms missed one once beside the suite). Playback may hold
-    # back the last frameset (beside the suite it once held the only one of a one-frame file), so the test asks
-    # for frames until the recording runs dry: at least the first arrives, then the clear error, never a hang.
+    # Long enough for a frame on a loaded machine (300 ms missed one once beside the suite). Beside the suite a
+    # one-frame file once gave no frame at all (likely a file written short, which write_recording now rewrites),
+    # so the test asks for frames until the recording runs dry: at least the first arrives, then the clear
+    # error, never a hang.
     captured = 0
     with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=2000)) as camera:
         with pytest.raises(CameraError, match="no frame .* within 2000 ms"):
