@@ -24,7 +24,9 @@ def sim_frames():
 
 
 def test_playback_gives_the_recorded_pixels_depth_in_metres_and_intrinsics(tmp_path, sim_frames):
-    path = write_recording(tmp_path / "sim.db3", sim_frames, serial="SIM42")
+    # A camera counts colour and depth frames separately: their numbers differ in a real recording.
+    path = write_recording(tmp_path / "sim.db3", sim_frames, serial="SIM42", depth_number_offset=1000)
+    assert recorded_image_frames(path) == [len(sim_frames)] * 2
     with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
         assert camera.serial == "SIM42"
         assert camera.depth_scale_m == pytest.approx(0.001)
@@ -40,16 +42,6 @@ def test_playback_gives_the_recorded_pixels_depth_in_metres_and_intrinsics(tmp_p
         error = np.abs(frame.depth_m - original.depth_m)[valid]
         assert np.percentile(error, 99) < 0.0006
     assert [f.frame_number for f in got] == [0, 1, 2]
-
-
-def test_a_recording_holds_every_frame_and_pairs_by_time_not_frame_number(tmp_path, sim_frames):
-    # A camera counts colour and depth frames separately, so their numbers differ in a real recording.
-    path = write_recording(tmp_path / "offset.db3", sim_frames, depth_number_offset=1000)
-    assert recorded_image_frames(path) == [len(sim_frames)] * 2
-    with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
-        got = [camera.capture() for _ in range(len(sim_frames))]
-    for frame, original in zip(got, sim_frames):
-        assert np.array_equal(frame.rgb, original.rgb)
 
 
 def test_depth_recorded_at_half_resolution_is_aligned_to_colour(tmp_path, sim_frames):
