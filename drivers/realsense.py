@@ -126,6 +126,8 @@ class RealSenseCamera(ConnectedInWith):
             cfg.enable_stream(rs.stream.color, c.width, c.height, rs.format.rgb8, c.fps)
             cfg.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
         pipeline = rs.pipeline()
+        if c.playback_file is not None:
+            self._play_every_frame(rs, pipeline, cfg)
         profile = self._start(pipeline, cfg)
         device = profile.get_device()
         streams = {str(s.stream_type()) for s in profile.get_streams()}
@@ -134,9 +136,6 @@ class RealSenseCamera(ConnectedInWith):
             what = "recording" if c.playback_file else "device"
             raise CameraError(f"the {what} has no {'depth' if 'stream.depth' not in streams else 'colour'} stream; "
                               "record colour and depth together")
-        if c.playback_file is not None:
-            playback = device.as_playback()
-            playback.set_real_time(False)  # every recorded frame, in order
         self.serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else self.serial
         self._depth_scale = float(device.first_depth_sensor().get_depth_scale())
         colour = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
@@ -156,6 +155,19 @@ class RealSenseCamera(ConnectedInWith):
             raise CameraError(f"{len(devices)} RealSense cameras are connected ({', '.join(d['serial'] for d in devices)}); "
                               "choose one with --serial")
         return devices[0]["serial"]
+
+    def _play_every_frame(self, rs, pipeline, cfg) -> None:
+        """Make the playback wait for each frame to be taken, before it starts.
+
+        Set after `pipeline.start`, real time would run for as long as the caller takes to get there: on a loaded
+        machine a short recording plays out and its frames are gone. The pipeline starts the device resolved here.
+        """
+        try:
+            device = cfg.resolve(rs.pipeline_wrapper(pipeline)).get_device()
+        except RuntimeError as exc:
+            raise CameraError(f"recording {self.config.playback_file} could not be read ({exc}); "
+                              "it may be truncated or corrupt") from None
+        device.as_playback().set_real_time(False)
 
     def _start(self, pipeline, cfg):
         last: Exception | None = None

@@ -1,7 +1,10 @@
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from drivers import realsense
 from drivers.errors import CameraError
 from drivers.realsense import RealSenseCamera, RealSenseConfig
 from mock_hardware.cell import SimCell
@@ -44,6 +47,21 @@ def test_playback_gives_the_recorded_pixels_depth_in_metres_and_intrinsics(tmp_p
     assert [f.frame_number for f in got] == [0, 1, 2]
 
 
+def test_playback_loses_no_frame_when_the_machine_is_slow_after_starting_it(tmp_path, sim_frames, monkeypatch):
+    rs = pytest.importorskip("pyrealsense2")
+
+    class SlowPipeline(rs.pipeline):
+        def start(self, *args):
+            profile = super().start(*args)
+            time.sleep(0.5)  # a loaded machine: in real time the three frames would play out meanwhile
+            return profile
+
+    monkeypatch.setattr(realsense, "_rs", lambda: SimpleNamespace(**{**vars(rs), "pipeline": SlowPipeline}))
+    path = write_recording(tmp_path / "slow.db3", sim_frames)
+    with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
+        assert [camera.capture().frame_number for _ in sim_frames] == [0, 1, 2]
+
+
 def test_depth_recorded_at_half_resolution_is_aligned_to_colour(tmp_path, sim_frames):
     path = write_recording(tmp_path / "half.db3", sim_frames[:2], depth_scale=2)
     with RealSenseCamera(RealSenseConfig(playback_file=path)) as camera:
@@ -75,14 +93,11 @@ def test_bad_recordings_give_clear_errors(tmp_path, sim_frames):
 
 def test_a_source_that_stops_delivering_frames_times_out_with_an_error(tmp_path, sim_frames):
     path = write_recording(tmp_path / "three.db3", sim_frames)
-    # Long enough for a frame on a loaded machine (300 ms missed one once beside the suite). Beside the suite a
-    # one-frame file once gave no frame at all (likely a file written short, which write_recording now rewrites),
-    # so the test asks for frames until the recording runs dry: at least the first arrives, then the clear
-    # error, never a hang.
+    # Asks for frames until the recording runs dry: every recorded frame, then the clear error, never a hang.
     captured = 0
     with RealSenseCamera(RealSenseConfig(playback_file=path, timeout_ms=2000)) as camera:
         with pytest.raises(CameraError, match="no frame .* within 2000 ms"):
             for _ in range(len(sim_frames) + 1):
                 camera.capture()
                 captured += 1
-    assert 1 <= captured <= len(sim_frames)
+    assert captured == len(sim_frames)
