@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from drivers.errors import ConfigError
-from policies.checkpoint import load_checkpoint, save_checkpoint
+from policies.checkpoint import load_checkpoint, read_payload, save_checkpoint
 from policies.losses import action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
 from policies.network import NetworkConfig, load_backbone_weights, with_target_input
@@ -81,6 +81,25 @@ def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[s
     return {k: v / max(batches, 1) for k, v in sums.items()}
 
 
+def _stores_as_begun(stores: list[DataStore], store_paths: list[Path], last: Path,
+                     progress: Callable[[str], None]) -> list[DataStore]:
+    """The stores as a run in progress began on them: a store that has grown since is read to the scenes it
+    held then, so that every epoch of one run trains on the same samples."""
+    recorded = read_payload(last).get("extra", {}).get("data", {})
+    began_on = recorded.get("store")
+    if began_on is not None and [Path(p).name for p in began_on.split(", ")] != [p.name for p in store_paths]:
+        raise ConfigError(f"{last} is a run on {began_on}; resume it with those --data stores, in that order, "
+                          "or train into another --out")
+    per_store = recorded.get("scenes_per_store")
+    if per_store is None:  # a run from before the counts were kept: it resumes on the stores as they are
+        progress("this run did not record its stores' sizes; it resumes on the stores as they are now")
+        return stores
+    grown = [f"{s.path} ({s.n_scenes - n} scenes since)" for s, n in zip(stores, per_store) if s.n_scenes > n]
+    if grown:
+        progress(f"resuming on the scenes the run began with; not reading what was added since: {', '.join(grown)}")
+    return [s.first_scenes(int(n)) for s, n in zip(stores, per_store)]
+
+
 def train(
     store_path: Path | Sequence[Path],
     out_dir: Path,
@@ -107,10 +126,12 @@ def train(
     store_paths = [Path(store_path)] if isinstance(store_path, (str, Path)) else [Path(p) for p in store_path]
     stores = [DataStore.open(path) for path in store_paths]
     h, w = stores[0].image_shape
-    data = TrainingData(stores, config, target_provider, target_bank)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     last = out_dir / "last.pt"
+    if resume and last.exists():
+        stores = _stores_as_begun(stores, store_paths, last, progress)
+    data = TrainingData(stores, config, target_provider, target_bank)
     history: list[dict] = []
     start_epoch = 0
     started_from = str(init_from) if init_from is not None else None
@@ -183,6 +204,7 @@ def train(
         history.append(row)
         extra = {"epoch": epoch + 1, "history": history, "stack": asdict(stack), "train_config": _jsonable(asdict(config)),
                  "data": {"store": ", ".join(map(str, store_paths)), "samples": int(len(data.raw_labels)),
+                          "scenes_per_store": [int(s.n_scenes) for s in stores],
                           "kept": int(len(data.label)), "scenes": int(sum(s.n_scenes for s in stores)),
                           "seeds": int(len(np.unique(data.scene_seed[data.raw_scene]))),
                           "physics_version": stores[0].physics_version,

@@ -294,6 +294,27 @@ def test_a_turn_that_pushes_the_garment_out_of_view_is_not_used():
     assert rotate(rgb, mask, np.array([60.0, 50.0, 0.0, 10.0]), np.pi / 4) is None
 
 
+def test_a_resumed_run_trains_on_the_scenes_it_began_with_though_its_store_grew(synthetic_store, tmp_path):
+    out, messages = tmp_path / "run", []
+    train(synthetic_store, out, TrainConfig(epochs=1, batch_size=8, threads=1), progress=lambda _: None)
+    rng = np.random.default_rng(5)
+    grown = DataStore.open(synthetic_store, mode="a")
+    grown.append_scenes([_scene(100, 7, rng), _scene(101, 7, rng)])
+    assert grown.first_scenes(6).committed == {"scenes": 6, "samples": 60}
+    train(synthetic_store, out, TrainConfig(epochs=2, batch_size=8, threads=1), progress=messages.append)
+    data = load_checkpoint(out / "last.pt")[1]["extra"]["data"]
+    assert (data["scenes"], data["samples"], data["scenes_per_store"]) == (6, 60, [6])
+    assert any("2 scenes since" in m for m in messages)
+    fresh = load_checkpoint(train(synthetic_store, tmp_path / "fresh", TrainConfig(epochs=1, batch_size=8, threads=1),
+                                  progress=lambda _: None))[1]["extra"]["data"]
+    assert (fresh["scenes"], fresh["samples"]) == (8, 74)
+    other = tmp_path / "other"
+    other_store = DataStore.create_or_open(other, 96, 128, {})
+    other_store.append_scene(_scene(200, 5, rng))
+    with pytest.raises(ConfigError, match="resume it with those --data stores"):
+        train(other, out, TrainConfig(epochs=3, batch_size=8, threads=1), progress=lambda _: None)
+
+
 @pytest.mark.parametrize("model", ["action_field", "spatial_action_map"])
 def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_store, tmp_path, model):
     config = TrainConfig(epochs=1, batch_size=8, threads=1, model=model)
