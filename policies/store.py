@@ -105,10 +105,10 @@ class SceneRecord:
 
 
 class DataStore:
-    def __init__(self, path: Path, group: zarr.Group, scene_limit: int | None = None) -> None:
+    def __init__(self, path: Path, group: zarr.Group, view: dict[str, int] | None = None) -> None:
         self.path = Path(path)
         self.group = group
-        self._scene_limit = scene_limit  # a read-only view of the first scenes (see first_scenes)
+        self._view = view  # the committed counts of a read-only view of the first scenes (see first_scenes)
 
     # --- opening -------------------------------------------------------------
     @classmethod
@@ -194,19 +194,18 @@ class DataStore:
 
     @property
     def committed(self) -> dict[str, int]:
-        committed = dict(self.group.attrs["committed"])
-        if self._scene_limit is None or self._scene_limit >= committed["scenes"]:
-            return committed
-        scene_of_sample = self.group["samples/scene"][: committed["samples"]]
-        return {"scenes": self._scene_limit, "samples": int(np.searchsorted(scene_of_sample, self._scene_limit))}
+        return dict(self._view) if self._view is not None else dict(self.group.attrs["committed"])
 
     def first_scenes(self, n: int) -> "DataStore":
-        """The store as it was when it held ``n`` scenes (a store only grows, a scene's samples after it):
-        what a resumed training read when it began."""
-        if n > self.n_scenes:
-            raise ConfigError(f"{self.path} holds {self.n_scenes} scenes, fewer than the {n} a run trained on: "
+        """A read-only view of the store as it was when it held ``n`` scenes (a store only grows, each scene's
+        samples appended after it): what a resumed training read when it began."""
+        committed = self.committed
+        if n > committed["scenes"]:
+            raise ConfigError(f"{self.path} holds {committed['scenes']} scenes, fewer than the {n} a run trained on: "
                               "it is not the store that run began with")
-        return DataStore(self.path, zarr.open_group(str(self.path), mode="r"), scene_limit=n)
+        scene_of_sample = self.group["samples/scene"][: committed["samples"]]
+        view = {"scenes": n, "samples": int(np.searchsorted(scene_of_sample, n))}
+        return DataStore(self.path, zarr.open_group(str(self.path), mode="r"), view=view)
 
     @property
     def image_shape(self) -> tuple[int, int]:
