@@ -56,12 +56,14 @@ def report(store_path: Path, label: str) -> list[str]:
     proposer_sha = store.attrs.get("generation", {}).get("checkpoint_sha256", "unrecorded")
     lines = [f"{store_path}, label {label}: {len(pairs)} states with both policies' pulls; the action field's "
              f"proposals by checkpoint {proposer_sha}{' (the shipped one)' if proposer_sha == file_digest(DEFAULT_CHECKPOINT) else ''}",
-             "", "| states | step | action field's pick | heuristic's pick | paired difference |", "| --- | --- | --- | --- | --- |"]
+             "", "| states | step | action field's pick | heuristic's pick | paired difference | the state's best pull |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    best = np.asarray(best)
     for lo, hi in ((0, 9), *STEP_BANDS):
         sel = (steps >= lo) & (steps <= hi)
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
-            lines.append(f"| {sel.sum()} | {lo}-{hi} | {_mean_se(a)} | {_mean_se(h)} | {_mean_se(a - h)} |")
+            lines.append(f"| {sel.sum()} | {lo}-{hi} | {_mean_se(a)} | {_mean_se(h)} | {_mean_se(a - h)} | {_mean_se(best[sel])} |")
     # The network's own rollouts reach its trial states, but without the trial's repeat rule (a pull that
     # gained too little is not tried again where it was): there its first pick may be one a trial would skip.
     lines += ["", "| states | reached by | action field's pick | heuristic's pick | paired difference |",
