@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from drivers.errors import ConfigError
-from policies.checkpoint import load_checkpoint, read_payload, save_checkpoint
+from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
 from policies.network import NetworkConfig, load_backbone_weights, with_target_input
@@ -81,11 +81,10 @@ def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[s
     return {k: v / max(batches, 1) for k, v in sums.items()}
 
 
-def _stores_as_begun(stores: list[DataStore], store_paths: list[Path], last: Path,
+def _stores_as_begun(stores: list[DataStore], store_paths: list[Path], recorded: dict, last: Path,
                      progress: Callable[[str], None]) -> list[DataStore]:
-    """The stores as a run in progress began on them: a store that has grown since is read to the scenes it
-    held then, so that every epoch of one run trains on the same samples."""
-    recorded = read_payload(last).get("extra", {}).get("data", {})
+    """The stores as the run in ``last`` began on them (``recorded``: its checkpoint's data): a store that has
+    grown since is read to the scenes it held then, so that every epoch of one run trains on the same samples."""
     began_on = recorded.get("store")
     if began_on is not None and [Path(p).name for p in began_on.split(", ")] != [p.name for p in store_paths]:
         raise ConfigError(f"{last} is a run on {began_on}; resume it with those --data stores, in that order, "
@@ -129,15 +128,14 @@ def train(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     last = out_dir / "last.pt"
-    if resume and last.exists():
-        stores = _stores_as_begun(stores, store_paths, last, progress)
-    data = TrainingData(stores, config, target_provider, target_bank)
+    resuming = resume and last.exists()
     history: list[dict] = []
     start_epoch = 0
     started_from = str(init_from) if init_from is not None else None
     stack = StackConfig()  # the spatial action map's copies; a resumed run keeps the ones it began with
-    if resume and last.exists():
+    if resuming:
         net, payload = load_checkpoint(last, kind=config.model)
+        stores = _stores_as_begun(stores, store_paths, payload["extra"].get("data", {}), last, progress)
         if not network_spec(config.model).pixel_field:
             stack = StackConfig.from_checkpoint(payload["extra"].get("stack", {}))
         history = payload["extra"].get("history", [])
@@ -160,8 +158,9 @@ def train(
         if config.conditioned and not net.config.target_input:
             net = with_target_input(net)  # the target channel's weights start at zero
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    data = TrainingData(stores, config, target_provider, target_bank)
     net.to(_device())
-    if resume and last.exists() and "optimizer" in payload:
+    if resuming and "optimizer" in payload:
         optimizer.load_state_dict(payload["optimizer"])  # after the move, so its state sits on the same device
     if (net.config.height, net.config.width) != (h, w):
         raise ConfigError(f"the network is {net.config.width}x{net.config.height} px but the data is {w}x{h} px; "
