@@ -1,0 +1,28 @@
+"""bench/average_checkpoints.py: a weight average of two checkpoints of one network."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from bench.average_checkpoints import average_payloads
+
+
+def _payload(value: float, network: dict | None = None) -> dict:
+    model = {"conv.weight": torch.full((2, 2), value, dtype=torch.float16),
+             "bn.num_batches_tracked": torch.tensor(int(value * 10))}
+    return {"format": 1, "kind": "action_field", "network": network or {"width": 128}, "model": model,
+            "extra": {"epoch": int(value)}, "optimizer": {"state": {}}}
+
+
+def test_the_average_weighs_each_floating_tensor_and_keeps_the_second_ones_metadata():
+    out = average_payloads(_payload(1.0), _payload(3.0), weight_b=0.25)
+    assert torch.allclose(out["model"]["conv.weight"].float(), torch.full((2, 2), 1.5))
+    assert out["model"]["conv.weight"].dtype == torch.float16
+    assert int(out["model"]["bn.num_batches_tracked"]) == 30
+    assert out["extra"] == {"epoch": 3} and "optimizer" not in out
+
+
+def test_checkpoints_of_different_networks_are_refused():
+    with pytest.raises(SystemExit, match="network configuration"):
+        average_payloads(_payload(1.0), _payload(3.0, network={"width": 64}), weight_b=0.5)
