@@ -17,10 +17,11 @@ import torch
 
 
 def average_payloads(a: dict, b: dict, weight_b: float) -> dict:
+    """(1 - weight_b) * a + weight_b * b, tensor by tensor, in b's dtypes and with b's metadata."""
     if a["kind"] != b["kind"] or a["network"] != b["network"]:
-        raise SystemExit("the checkpoints differ in kind or network configuration: they cannot be averaged")
+        raise ValueError("the checkpoints differ in kind or network configuration: they cannot be averaged")
     if a["model"].keys() != b["model"].keys():
-        raise SystemExit("the checkpoints hold different tensors: they cannot be averaged")
+        raise ValueError("the checkpoints hold different tensors: they cannot be averaged")
     model = {}
     for name, tb in b["model"].items():
         ta = a["model"][name]
@@ -44,8 +45,12 @@ def main() -> None:
         raise SystemExit(f"--weight must lie in [0, 1], not {args.weight}")
     a = torch.load(args.a, map_location="cpu", weights_only=False)
     b = torch.load(args.b, map_location="cpu", weights_only=False)
+    try:
+        averaged = average_payloads(a, b, args.weight)
+    except ValueError as error:
+        raise SystemExit(f"{args.a} and {args.b}: {error}") from None
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(average_payloads(a, b, args.weight), args.out)
+    torch.save(averaged, args.out)
     print(f"wrote {args.out}: {1 - args.weight:.2f} x {args.a} + {args.weight:.2f} x {args.b}")
 
 

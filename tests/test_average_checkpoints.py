@@ -24,5 +24,5 @@ def test_the_average_weighs_each_floating_tensor_and_keeps_the_second_ones_metad
 
 
 def test_checkpoints_of_different_networks_are_refused():
-    with pytest.raises(SystemExit, match="network configuration"):
+    with pytest.raises(ValueError, match="network configuration"):
         average_payloads(_payload(1.0), _payload(3.0, network={"width": 64}), weight_b=0.5)
