@@ -15,6 +15,9 @@ from pathlib import Path
 
 import torch
 
+from drivers.errors import PolicyError
+from policies.checkpoint import read_payload
+
 
 def average_payloads(a: dict, b: dict, weight_b: float) -> dict:
     """(1 - weight_b) * a + weight_b * b, tensor by tensor, in b's dtypes and with b's metadata."""
@@ -43,8 +46,10 @@ def main() -> None:
     args = parser.parse_args()
     if not 0.0 <= args.weight <= 1.0:
         raise SystemExit(f"--weight must lie in [0, 1], not {args.weight}")
-    a = torch.load(args.a, map_location="cpu", weights_only=False)
-    b = torch.load(args.b, map_location="cpu", weights_only=False)
+    try:
+        a, b = read_payload(args.a), read_payload(args.b)  # checked to be robot-app's, loaded as weights only
+    except PolicyError as error:
+        raise SystemExit(str(error)) from None
     try:
         averaged = average_payloads(a, b, args.weight)
     except ValueError as error:
