@@ -42,6 +42,11 @@ def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def _autocast(config: TrainConfig, device: torch.device) -> torch.autocast:
+    """bf16 autocast of the forward pass where the config asks for it and the network runs on the CPU."""
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16 and device.type == "cpu")
+
+
 def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[str, float]:
     training = optimizer is not None
     net.train(training)
@@ -63,10 +68,14 @@ def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[s
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
             if not field:
-                terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], stack,
-                                                config.loss.lambda_b)
+                with _autocast(config, device):  # the baseline's loss runs its network on the stack inside
+                    terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], stack,
+                                                    config.loss.lambda_b)
+                terms = {k: v.float() for k, v in terms.items()}
             else:
-                out = net(b["rgb"])
+                with _autocast(config, device):
+                    out = net(b["rgb"])
+                out = {k: v.float() for k, v in out.items()}  # the losses in fp32: labels are a few hundredths
                 if grouped:
                     out = {k: v[b["image"]] for k, v in out.items()}
                 terms = action_field_loss(out, b["mask"], b["action"], b["label"], net.config.d_base_px, config.loss,

@@ -50,6 +50,9 @@ class TrainConfig:
     # counts images then. The spatial-action-map baseline always goes per sample.
     group_by_scene: bool = True
     threads: int = 2
+    # The forward pass under bf16 autocast on the CPU (matrix units: AMX, or AVX-512 BF16), the losses in
+    # fp32 on its outputs; about twice as fast an epoch on AVX-512 BF16 (docs/training_and_evaluation.md).
+    bf16: bool = False
     seed: int = 0
     loss: LossWeights = field(default_factory=LossWeights)
     prune: PruneConfig = field(default_factory=PruneConfig)

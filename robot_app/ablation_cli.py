@@ -141,6 +141,7 @@ def learning_curve(
     config: Annotated[Path, typer.Option(help="Training recipe of every point.")] = Path("configs/experiments/field_score.toml"),
     epochs: Annotated[Optional[int], typer.Option(help="Override the recipe's epochs.", min=1)] = None,
     threads: Annotated[Optional[int], typer.Option(help="Training threads.", min=1)] = None,
+    bf16: Annotated[Optional[bool], typer.Option("--bf16/--fp32", help="Override the recipe's bf16 autocast.")] = None,
     runs: Annotated[Path, typer.Option(help="Training folders: RUNS/f<share>.")] = Path("runs/learning_curve"),
     evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/f<share>.")] = Path("results/evaluations/learning_curve"),
     baseline: Annotated[Path, typer.Option(help="Evaluation folder with the heuristic and the shipped action field on the same scenes.")] = Path("results/evaluations/smoothing"),
@@ -181,7 +182,7 @@ def learning_curve(
             if pinned not in (None, seeds):
                 raise ConfigError(f"{runs / tag} was trained on the first {pinned} scene seeds, not {seeds}: pass "
                                   f"--max-seeds {pinned}, or another --runs")
-        cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "data_fraction": share, "max_seeds": seeds})
+        cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "bf16": bf16, "data_fraction": share, "max_seeds": seeds})
         evaluation = point_config(base, last)
         finished = finished_rows(evals / tag, evaluation)
         if finished is not None and facts_file.exists() and not last.exists():

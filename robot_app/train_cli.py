@@ -16,6 +16,8 @@ def train_cmd(
     batch_size: Annotated[Optional[int], typer.Option(help="Override [train] batch_size.")] = None,
     lr: Annotated[Optional[float], typer.Option(help="Override [train] lr.")] = None,
     threads: Annotated[Optional[int], typer.Option(help="Override [train] threads (CPU).")] = None,
+    bf16: Annotated[Optional[bool], typer.Option("--bf16/--fp32",
+                                                 help="Override [train] bf16: the forward pass under bf16 autocast on the CPU.")] = None,
     label: Annotated[Optional[str], typer.Option(help="view_coverage_delta or coverage_delta (smoothing: the coverage the camera sees, or the projected area) or iou_delta (alignment).")] = None,
     lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
     model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
@@ -34,7 +36,7 @@ def train_cmd(
     from policies.train_config import load_train_config
 
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
-                                     "label": label, "lambda_s": lambda_s, "model": model,
+                                     "bf16": bf16, "label": label, "lambda_s": lambda_s, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction,
                                      "max_seeds": max_seeds})
     from robot_app.datagen import scene_target_bank, scene_targets

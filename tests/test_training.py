@@ -568,3 +568,26 @@ def test_a_ranking_never_chooses_a_pull_its_model_could_not_value():
                     (np.array([0.3, 0.1]), np.array([0.02, 0.01]))])
     assert r.states == 2 and r.within_001 == 1.0 and r.regret == pytest.approx(0.0025)
     assert r.chance_within_001 == pytest.approx((2 / 3 + 1.0) / 2)
+
+
+@pytest.mark.parametrize("model", ["action_field", "spatial_action_map"])
+def test_bf16_autocast_keeps_fp32_weights_and_scores_a_batch_as_fp32_does(synthetic_store, tmp_path, model):
+    from policies.spatial_action_map import StackConfig
+    from policies.store import DataStore
+    from policies.train import _epoch
+    from policies.training_data import TrainingData
+
+    trained = {}
+    for bf16 in (False, True):
+        last = train(synthetic_store, tmp_path / str(bf16), TrainConfig(epochs=1, batch_size=8, threads=1, model=model,
+                                                                         bf16=bf16), progress=lambda _: None)
+        trained[bf16] = load_checkpoint(last, kind=model)[0]
+    fp32, bf16 = trained[False].state_dict(), trained[True].state_dict()
+    assert all(v.dtype == fp32[k].dtype for k, v in bf16.items())  # autocast keeps the master weights in fp32
+    assert any(not torch.equal(fp32[k], v) for k, v in bf16.items())  # the forward pass did run in bf16
+    # The same network on the same held-out batches: the bf16 forward pass gives the fp32 losses to a few per cent.
+    config = TrainConfig(batch_size=8, threads=1, model=model)
+    data = TrainingData([DataStore.open(synthetic_store)], config)
+    losses = {flag: _epoch(trained[False], data, data.val_idx, replace(config, bf16=flag), None,
+                           np.random.default_rng(0), StackConfig()) for flag in (False, True)}
+    assert np.isfinite(losses[True]["total"]) and losses[True]["total"] == pytest.approx(losses[False]["total"], rel=0.03)
