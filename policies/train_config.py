@@ -51,7 +51,7 @@ class TrainConfig:
     group_by_scene: bool = True
     threads: int = 2
     # The forward pass under bf16 autocast on the CPU (matrix units: AMX, or AVX-512 BF16), the losses in
-    # fp32 on its outputs; about twice as fast an epoch on AVX-512 BF16 (docs/training_and_evaluation.md).
+    # fp32 on its outputs; a step 1.75x as fast on AVX-512 BF16 (bench/train_precision.py).
     bf16: bool = False
     seed: int = 0
     loss: LossWeights = field(default_factory=LossWeights)
