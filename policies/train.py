@@ -68,7 +68,7 @@ def _epoch(net, data, idx, config, optimizer, rng, stack: StackConfig) -> dict[s
         b = {k: v.to(device) for k, v in b.items()}
         with torch.set_grad_enabled(training):
             if not field:
-                with _autocast(config, device):  # the baseline's loss runs its network on the stack inside
+                with _autocast(config, device):  # the baseline's loss runs its network inside: all of it autocast
                     terms = spatial_action_map_loss(net, b["rgb"], b["mask"], b["action"], b["label"], stack,
                                                     config.loss.lambda_b)
                 terms = {k: v.float() for k, v in terms.items()}
