@@ -5,11 +5,19 @@
         --sam-checkpoint runs/sam_expert/last.pt
     python bench/score_ranking.py --store data/long_sleeve_expert --store data/long_sleeve_align \
         --config configs/align_any.toml --checkpoint policies/checkpoints/action_field_align_any.pt
+    python bench/score_ranking.py --store data/long_sleeve_expert --store data/long_sleeve_expert_view \
+        --store data/long_sleeve_expert_round2 --config configs/experiments/field_score.toml --mirror-average \
+        --split unseen --checkpoint policies/checkpoints/action_field.pt \
+        --checkpoint policies/checkpoints/candidates/action_field_three_stores.pt
 
 The share of held-out states whose best-scored labelled pull gains within 0.01 of the state's best, the mean
 regret, and the same share for a pull drawn at random (what training reports each epoch, here for any model).
 With an alignment config, the labels are IoU changes; a target-conditioned one also ranks towards each
 state's random targets (states whose store kept the masks after each pull).
+
+Several ``--checkpoint``s: each is ranked alone, then their averaged outputs (an ensemble). ``--split unseen``:
+the states none of them trained on (each checkpoint's recorded validation seeds, the scenes a store gained after
+it was trained and the stores it never saw), so models trained on different data compare on the same states.
 """
 
 from __future__ import annotations
@@ -20,7 +28,10 @@ from pathlib import Path
 import numpy as np
 
 
-from policies.checkpoint import load_checkpoint
+import torch
+
+from policies.action_field import MirrorAveraged
+from policies.checkpoint import load_checkpoint, read_payload
 from policies.store import DataStore
 from policies.ranking import random_target_ranking, ranking, ranking_of
 from policies.training_data import TrainingData
@@ -58,6 +69,53 @@ class HeuristicScore:
         return {"score": torch.from_numpy(np.stack(scores))}
 
 
+class AveragedFields(torch.nn.Module):
+    """Several action fields as one: each output map averaged over the members."""
+
+    def __init__(self, nets: list[torch.nn.Module]) -> None:
+        super().__init__()
+        self.nets = torch.nn.ModuleList(nets)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        outs = [net(x) for net in self.nets]
+        return {key: sum(out[key] for out in outs) / len(outs) for key in outs[0]}
+
+
+class Mirrored(torch.nn.Module):
+    """The policy's mirror average (``MirrorAveraged``, one image at a time) on a batch."""
+
+    def __init__(self, net: torch.nn.Module) -> None:
+        super().__init__()
+        self.mirrored = MirrorAveraged(net)
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"score": torch.cat([self.mirrored(x[i : i + 1])["score"] for i in range(len(x))])}
+
+
+def unseen_states(data: TrainingData, stores: list[Path], checkpoints: list[Path]) -> np.ndarray:
+    """The states of ``data`` that none of ``checkpoints`` trained on, from what each recorded of its data."""
+    counts = [DataStore.open(p).n_scenes for p in stores]
+    first = np.cumsum([0] + counts[:-1])  # each store's first state in ``data``
+    states = np.unique(data.raw_scene)
+    unseen = np.ones(len(states), bool)
+    for path in checkpoints:
+        record = read_payload(path)["extra"].get("data", {})
+        if "validation_seeds" not in record:
+            raise SystemExit(f"{path} records no validation seeds: it cannot say which states it did not see")
+        names = [Path(s.strip()) for s in record.get("store", "").split(",") if s.strip()]
+        per_store = record.get("scenes_per_store")
+        seen = np.zeros(len(states), bool)
+        for k, store in enumerate(stores):
+            if store not in names:
+                continue
+            # Without per-store counts (older checkpoints), all of a store it names counts as seen.
+            limit = per_store[names.index(store)] if per_store else counts[k]
+            seen |= (states >= first[k]) & (states < first[k] + limit)
+        seen &= ~np.isin(data.scene_seed[states], record["validation_seeds"])
+        unseen &= ~seen
+    return states[unseen]
+
+
 def sam_values(checkpoint: Path, data: TrainingData, states: np.ndarray):
     """(the spatial action map's values of a state's labelled pulls, their gains), state by state."""
     from drivers.types import CameraIntrinsics, Frame, PullAction
@@ -77,11 +135,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", type=Path, action="append", required=True, help="repeat for several")
     parser.add_argument("--config", type=Path, help="training config whose label, pruning and targets to use")
-    parser.add_argument("--checkpoint", type=Path, help="an action-field checkpoint; omit for the heuristic's score")
+    parser.add_argument("--checkpoint", type=Path, action="append",
+                        help="an action-field checkpoint (repeat: each alone, then their average); omit for the "
+                             "heuristic's score")
     parser.add_argument("--sam-checkpoint", type=Path,
                         help="a spatial-action-map checkpoint instead: its value of each labelled pull, at the pull's "
                              "pixel of the copy it belongs to")
-    parser.add_argument("--split", choices=("val", "all"), default="val")
+    parser.add_argument("--split", choices=("val", "all", "unseen"), default="val",
+                        help="val: this data's held-out seeds; unseen: the states no --checkpoint trained on")
+    parser.add_argument("--mirror-average", action="store_true",
+                        help="rank by the mirror-averaged maps the policy runs (default: the one-image pass)")
     args = parser.parse_args()
     from robot_app.datagen import scene_target_bank, scene_targets
 
@@ -90,21 +153,38 @@ def main() -> None:
     states = np.unique(data.raw_scene)
     if args.split == "val":
         states = states[np.isin(data.scene_seed[states], data.val_seeds)]
+    elif args.split == "unseen":
+        if not args.checkpoint:
+            raise SystemExit("--split unseen needs the --checkpoint(s) whose unseen states to rank")
+        states = unseen_states(data, args.store, args.checkpoint)
     stores = ", ".join(map(str, args.store))
-    held = "held-out " if args.split == "val" else ""
+    held = {"val": "held-out ", "unseen": "unseen ", "all": ""}[args.split]
     if args.sam_checkpoint:
         r = ranking_of(sam_values(args.sam_checkpoint, data, states))
         print(f"{args.sam_checkpoint} on {r.states} {held}states of {stores} ({config.label}): best-valued pull "
               f"within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
               f"mean regret {r.regret:.4f}")
         return
-    net = load_checkpoint(args.checkpoint, kind="action_field")[0] if args.checkpoint else HeuristicScore()
-    if isinstance(net, HeuristicScore):
+    if not args.checkpoint:
+        net = HeuristicScore()
         net.masks = data.mask[states]
-    r = ranking(net, data, states, batch=len(states))
-    print(f"{args.checkpoint or 'the heuristic'} on {r.states} {held}states of {stores} ({config.label}): "
-          f"best-scored pull within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
-          f"mean regret {r.regret:.4f}")
+        # One batch: the heuristic reads the masks of the batch's states by position.
+        report(net, "the heuristic", data, states, f"{held}states of {stores} ({config.label})", batch=max(len(states), 1))
+        return
+    nets = [load_checkpoint(path, kind="action_field")[0] for path in args.checkpoint]
+    candidates = list(zip(map(str, args.checkpoint), nets))
+    if len(nets) > 1:
+        candidates.append(("their average", AveragedFields(nets)))
+    view = "mirror-averaged" if args.mirror_average else "one-image pass"
+    for name, net in candidates:
+        report(Mirrored(net) if args.mirror_average else net, name, data, states,
+               f"{held}states of {stores} ({config.label}, {view})")
+
+
+def report(net, name: str, data: TrainingData, states: np.ndarray, where: str, batch: int = 32) -> None:
+    r = ranking(net, data, states, batch=batch)
+    print(f"{name} on {r.states} {where}: best-scored pull within 0.01 of the best on {r.within_001:.1%} "
+          f"(chance {r.chance_within_001:.1%}), mean regret {r.regret:.4f}", flush=True)
     if data.random_target_variants:
         r = random_target_ranking(net, data, states)
         print(f"  towards random targets, {r.states} (state, target) pairs: within 0.01 of the best on "
