@@ -26,8 +26,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-
-
 import torch
 
 from policies.action_field import MirrorAveraged
