@@ -8,9 +8,7 @@ thousand pulls is not: its field leans one way over the whole garment. The
 average removes that lean (rim outwardness 0.60 -> 0.91 for the session-4
 model, 0.90 -> 0.98 for the session-5 one; ``bench/field_outwardness.py``
 gives the plain figure). ``mirror_average=False`` is the plain one-image pass
-of the paper (policy name ``action_field_single``). ``top_bottom_only`` averages
-the image and its top-bottom mirror only: the mirror that keeps the paper's
-alignment target (neck to the right, on the optical axis) where it is.
+of the paper (policy name ``action_field_single``).
 """
 
 from __future__ import annotations
@@ -38,7 +36,7 @@ DEFAULT_CHECKPOINT = policy_kind("action_field").default_checkpoint
 class ActionFieldPolicy:
     def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True,
                  backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto",
-                 length_scale: float = 1.0, top_bottom_only: bool = False) -> None:
+                 length_scale: float = 1.0) -> None:
         # Its own copy with the batch norms folded into the convolutions (the
         # same maps to 1e-4, one pass over the data fewer a layer), laid out
         # channels-last, which runs the convolutions ~10 % faster on the CPU.
@@ -50,7 +48,6 @@ class ActionFieldPolicy:
         self.conditioned = net.config.target_input
         self.target: np.ndarray | None = None  # at the policy's resolution
         self.mirror_average = mirror_average
-        self.flips = (TOP_BOTTOM if top_bottom_only else ALL_MIRRORS) if mirror_average else ((False, False),)
         # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
         self.length_scale = check_length_scale(length_scale)
         self.name = "action_field" if mirror_average else "action_field_single"
@@ -59,9 +56,9 @@ class ActionFieldPolicy:
         # torch, or OpenVINO (bf16 on AMX) converted from this folded copy (policies/inference.py). The mirror
         # average is part of the graph the runner runs: one image in, averaged maps out, the flips and the mean
         # computed by the runtime rather than by numpy around it.
-        graph = MirrorAveraged(self.net, self.flips) if mirror_average else self.net
-        variant = ("mirror2tb" if top_bottom_only else "mirror4") if mirror_average else ""
-        self.runner = make_runner(graph, backend, checkpoint, threads, precision, variant=variant)
+        graph = MirrorAveraged(self.net) if mirror_average else self.net
+        self.runner = make_runner(graph, backend, checkpoint, threads, precision,
+                                  variant="mirror4" if mirror_average else "")
         self.backend = self.runner.backend
         if self.backend == "openvino":  # compile now, not in the first decision of a trial
             self.runner(np.zeros((1, net.config.in_channels, self.spec.height, self.spec.width), np.uint8))
@@ -69,7 +66,7 @@ class ActionFieldPolicy:
     @property
     def views(self) -> int:
         """Images the network runs per decision (the mirrors are made inside the graph)."""
-        return len(self.flips)
+        return 4 if self.mirror_average else 1
 
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,
@@ -159,34 +156,23 @@ class FrameField(ActionField):
         return self._upsampled()[2]
 
 
-# (left-right, top-bottom) of each view: every mirror, or the image and its top-bottom mirror only.
-ALL_MIRRORS = ((False, False), (True, False), (False, True), (True, True))
-TOP_BOTTOM = ((False, False), (False, True))
-
-
-def _flip(x: torch.Tensor, left_right: bool, top_bottom: bool) -> torch.Tensor:
-    dims = ([-1] if left_right else []) + ([-2] if top_bottom else [])
-    return x.flip(dims) if dims else x
-
-
 class MirrorAveraged(torch.nn.Module):
-    """The network on the image and its mirrors (by default left-right, top-bottom and both) as one batch,
-    each map mirrored back and all averaged, as one module: (1, 3, H, W) uint8 in, (1, H, W) maps out. The
-    same sums as ``mirror_mean``, in the graph a runtime compiles."""
+    """The network on (image, left-right, top-bottom, both mirrors) as one batch of four, each map mirrored
+    back and the four averaged, as one module: (1, 3, H, W) uint8 in, (1, H, W) maps out. The same sums as
+    ``mirror_mean``, in the graph a runtime compiles."""
 
-    def __init__(self, net: torch.nn.Module, flips: tuple[tuple[bool, bool], ...] = ALL_MIRRORS) -> None:
+    def __init__(self, net: torch.nn.Module) -> None:
         super().__init__()
         self.net = net
-        self.flips = flips
 
     def forward(self, rgb_uint8: torch.Tensor) -> dict[str, torch.Tensor]:
-        views = torch.cat([_flip(rgb_uint8, lr, tb) for lr, tb in self.flips])
+        views = torch.cat([rgb_uint8, rgb_uint8.flip(-1), rgb_uint8.flip(-2), rgb_uint8.flip(-2, -1)])
         out = {}
         for key, m in self.net(views).items():
             # A pull mirrored left-right has its cos negated, top-bottom its sin.
-            total = sum(_flip(m[i], lr, tb) * (-1.0 if (key == "cos" and lr) or (key == "sin" and tb) else 1.0)
-                        for i, (lr, tb) in enumerate(self.flips))
-            out[key] = (total / len(self.flips))[None]
+            lr = -1.0 if key == "cos" else 1.0
+            tb = -1.0 if key == "sin" else 1.0
+            out[key] = ((m[0] + lr * m[1].flip(-1) + tb * m[2].flip(-2) + lr * tb * m[3].flip(-2, -1)) / 4.0)[None]
         return out
 
 

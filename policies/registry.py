@@ -195,12 +195,12 @@ def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: st
         from policies.checkpoint import load_checkpoint
 
         net, _ = load_checkpoint(weights, kind="action_field")
-        # A fixed-target model averages the image with its top-bottom mirror only: a left-right mirror turns
-        # the paper's target (neck to the right, on the optical axis) into another one, the top-bottom mirror
-        # keeps it. A target-conditioned model sees the target mirrored with the image, so it averages every
-        # mirror. Either runs the one-image pass when asked for by name (action_field_single).
-        policy = ActionFieldPolicy(net, mirror_average=name == "action_field", backend=backend, checkpoint=weights,
-                                   top_bottom_only=not net.config.target_input)
+        # A fixed-target model runs one image, not the mirror average: a left-right mirror turns the target
+        # (neck to the right) into another one, so the mirrored field would pull towards a target the trial
+        # does not have. A target-conditioned model sees the target mirrored with the image, so it averages
+        # unless the one-image pass is asked for by name.
+        mirror = net.config.target_input and name == "action_field"
+        policy = ActionFieldPolicy(net, mirror_average=mirror, backend=backend, checkpoint=weights)
         policy.name = name
         return policy
     return for_alignment(make_policy(name, seed, weights, backend))

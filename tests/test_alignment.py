@@ -277,16 +277,13 @@ def test_the_shape_loss_ablation_trains_evaluates_and_tabulates_each_weight(tmp_
     assert bad.returncode != 0 and "non-negative" in bad.stderr
 
 
-def test_fixed_target_alignment_policies_average_over_the_mirror_that_keeps_the_target_only():
-    from policies.action_field import ALL_MIRRORS, TOP_BOTTOM
+def test_learned_alignment_policies_take_the_one_image_pass():
     from policies.registry import make_policy
 
-    # A left-right mirror changes the paper's target pose (neck to the right); the top-bottom one keeps it.
+    # A left-right mirror changes the target pose: mirror-averaging would mix two targets' fields.
     policy = make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt", task="align")
-    assert policy.name == "action_field" and policy.flips == TOP_BOTTOM and hasattr(policy, "set_target")
-    single = make_policy("action_field_single", checkpoint=ROOT / "policies/checkpoints/action_field.pt", task="align")
-    assert single.views == 1
-    assert make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt").flips == ALL_MIRRORS
+    assert policy.name == "action_field" and policy.mirror_average is False and hasattr(policy, "set_target")
+    assert make_policy("action_field", checkpoint=ROOT / "policies/checkpoints/action_field.pt").mirror_average
     with pytest.raises(ConfigError, match="no alignment checkpoint"):
         make_policy("spatial_action_map", checkpoint=ROOT / "policies/checkpoints/no_such_align.pt", task="align")
 

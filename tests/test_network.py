@@ -189,20 +189,6 @@ def test_the_mirror_averaged_policy_is_exactly_mirror_consistent():
     assert not np.allclose(single.maps(np.ascontiguousarray(rgb[:, ::-1]))["cos"], plain["cos"], atol=1e-3)
 
 
-def test_the_top_bottom_average_is_consistent_under_that_mirror_only():
-    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
-    rgb = np.random.default_rng(3).integers(0, 255, (48, 64, 3), dtype=np.uint8)
-    top_bottom = ActionFieldPolicy(net, mirror_average=True, top_bottom_only=True)
-    assert top_bottom.views == 2
-    expected = _mirrored(top_bottom.maps(rgb), False, True)
-    got = top_bottom.maps(np.ascontiguousarray(rgb[::-1]))
-    for k in expected:
-        assert np.allclose(got[k], expected[k], atol=1e-4), k
-    # Not under the left-right mirror, which it does not average over (it would move the paper's target).
-    plain = _mirrored(top_bottom.maps(rgb), True, False)
-    assert not np.allclose(top_bottom.maps(np.ascontiguousarray(rgb[:, ::-1]))["cos"], plain["cos"], atol=1e-3)
-
-
 def test_the_in_graph_mirror_average_is_the_numpy_one():
     import torch
 
