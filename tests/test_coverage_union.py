@@ -60,4 +60,4 @@ def test_the_fold_that_stopped_the_expert_generator_gets_its_area():
     raster = np.zeros((size[1], size[0]), np.uint8)
     for triangle in np.round((xy[triangles] - origin) / step).astype(np.int32):
         cv2.fillPoly(raster, [triangle], 1)  # one at a time: fillPoly fills several polygons even-odd
-    assert area == pytest.approx(raster.sum() * step**2, rel=0.03)
+    assert area == pytest.approx(raster.sum() * step**2, rel=0.01)
