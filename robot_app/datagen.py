@@ -26,6 +26,7 @@ from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import CATEGORIES, catalogue_outline
 from policies.store import recorded_physics_version
+from robot_app.seed_failures import SeedFailures, run_seed
 from mock_hardware.pull import sim_pull
 from mock_hardware.render import CellRenderer
 from mock_hardware.scene import Appearance, SimCameraConfig
@@ -207,9 +208,9 @@ def scene_target_bank(seeds: np.ndarray, categories: np.ndarray, shape: tuple[in
     return out
 
 
-def _worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None]:
+def _worker(args: tuple[int, GenerationConfig]) -> tuple[int, SceneRecord | None, str | None]:
     seed, config = args
-    return seed, generate_scene(seed, config)
+    return run_seed(generate_scene, seed, config)
 
 
 def _init_worker() -> None:
@@ -348,7 +349,7 @@ def generate(
     if progress is not None:
         progress(len(seeds) - len(todo), 0, 0.0)  # the scenes already there
 
-    def results() -> Iterator[tuple[int, SceneRecord | None]]:
+    def results() -> Iterator[tuple[int, SceneRecord | None, str | None]]:
         if ray_address:
             yield from ray_results(_worker, _init_worker, todo, config, ray_address, workers)
         elif workers <= 1:
@@ -359,10 +360,13 @@ def generate(
             with ctx.Pool(workers, initializer=_init_worker) as pool:
                 yield from pool.imap_unordered(_worker, [(s, config) for s in todo])
 
-    for _, record in results():
+    failures = SeedFailures(out)
+    for seed, record, error in results():
+        failures.note(seed, error)
         if record is not None:
             store.append_scene(record)
             samples += len(record.samples["action"])
         if progress is not None:
             progress(1, samples, time.perf_counter() - t0)
+    failures.finish()
     return store

@@ -48,6 +48,7 @@ from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
 from policies.targets import iou, target_mask
 from robot_app.oracle import (OracleArm, OracleConfig, Outcome, Proposer, PullTrier, camera_d_range_px,
                               in_view_coverage, policy_pixel_px)
+from robot_app.seed_failures import SeedFailures, run_seed
 
 MAX_ROLLOUT_STEPS = 9  # a trial decides at steps 0-9
 RANKINGS = ("in_view", "projected")
@@ -223,9 +224,9 @@ def store_attrs(config: ExpertDataConfig) -> dict:
     return {**cell_store_attrs(generation), "rollouts": list(ROLLOUTS)}
 
 
-def _worker(args: tuple[int, ExpertDataConfig]) -> tuple[int, list[SceneRecord]]:
+def _worker(args: tuple[int, ExpertDataConfig]) -> tuple[int, list[SceneRecord] | None, str | None]:
     seed, config = args
-    return seed, generate_seed(seed, config)
+    return run_seed(generate_seed, seed, config)
 
 
 def _init_worker() -> None:
@@ -255,7 +256,7 @@ def generate_expert(out: Path, seeds: Iterable[int], config: ExpertDataConfig, w
     if progress is not None:
         progress(len(seeds) - len(todo), 0, 0.0)
 
-    def results() -> Iterator[tuple[int, list[SceneRecord]]]:
+    def results() -> Iterator[tuple[int, list[SceneRecord] | None, str | None]]:
         if ray_address:
             yield from ray_results(_worker, _init_worker, todo, config, ray_address, workers)
         elif workers <= 1:
@@ -266,12 +267,15 @@ def generate_expert(out: Path, seeds: Iterable[int], config: ExpertDataConfig, w
             with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
                 yield from pool.imap_unordered(_worker, [(s, config) for s in todo])
 
-    for seed, records in results():
+    failures = SeedFailures(out)
+    for seed, records, error in results():
+        failures.note(seed, error)
         if records:
             store.append_scenes(records)
             pulls += sum(len(r.samples["coverage_delta"]) for r in records)
-        else:  # remembered so that a resumed run does not try it again
+        elif error is None:  # remembered so that a resumed run does not try it again (a failed seed is retried)
             store.group.attrs["empty_seeds"] = [*store.attrs.get("empty_seeds", []), seed]
         if progress is not None:
             progress(1, pulls, time.perf_counter() - t0)
+    failures.finish()
     return store

@@ -1,0 +1,64 @@
+"""A long data run survives one seed's unexpected failure: that seed is reported and left out, the run goes on.
+
+Generation runs for hours unattended; a fault the simulator or a library meets on one seed in thousands
+(a degenerate fold, a solver blow-up nobody caught) should cost that seed, not the night. A deliberate
+robot-app error (bad input, a missing checkpoint) still ends the run at once with its message, and so do a
+few failures in a row: then something is wrong with every seed, not with one.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable
+from typing import TypeVar
+
+from drivers.errors import RobotAppError
+
+C = TypeVar("C")
+R = TypeVar("R")
+
+MAX_FAILURES_IN_A_ROW = 3
+
+
+class GenerationIncomplete(RobotAppError):
+    """Some seeds failed; every other seed is in the store."""
+
+
+def run_seed(work: Callable[[int, C], R], seed: int, config: C) -> tuple[int, R | None, str | None]:
+    """(seed, what ``work`` returned, None), or (seed, None, the traceback) when it raised unexpectedly."""
+    try:
+        return seed, work(seed, config), None
+    except RobotAppError:
+        raise
+    except Exception:  # any other fault belongs to this seed; SeedFailures reports it
+        return seed, None, traceback.format_exc()
+
+
+class SeedFailures:
+    """The failed seeds of one run: each reported as it happens, all of them at the end."""
+
+    def __init__(self, out: object) -> None:
+        self.out = out
+        self.failed: list[int] = []
+        self.in_a_row = 0
+
+    def note(self, seed: int, error: str | None) -> None:
+        if error is None:
+            self.in_a_row = 0
+            return
+        self.failed.append(seed)
+        self.in_a_row += 1
+        last = error.strip().splitlines()[-1]
+        print(f"\nseed {seed} failed and was left out ({last}):\n{error}", file=sys.stderr, flush=True)
+        if self.in_a_row >= MAX_FAILURES_IN_A_ROW:
+            raise GenerationIncomplete(
+                f"{self.in_a_row} seeds in a row failed ({', '.join(map(str, self.failed[-self.in_a_row:]))}; "
+                f"the last: {last}); stopped, since every seed seems to fail. {self.out} keeps every seed finished "
+                "before; fix the cause shown above and run the same command again to go on")
+
+    def finish(self) -> None:
+        if self.failed:
+            raise GenerationIncomplete(
+                f"{len(self.failed)} seed(s) failed and were left out ({', '.join(map(str, self.failed))}; tracebacks "
+                f"above); {self.out} holds every other seed. Run the same command again to retry them")
