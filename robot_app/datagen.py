@@ -26,7 +26,6 @@ from mock_hardware.cell import SimCell, SimulationError
 from mock_hardware.crumple import crumple
 from mock_hardware.garments import CATEGORIES, catalogue_outline
 from policies.store import recorded_physics_version
-from robot_app.seed_failures import SeedFailures, run_seed
 from mock_hardware.pull import sim_pull
 from mock_hardware.render import CellRenderer
 from mock_hardware.scene import Appearance, SimCameraConfig
@@ -34,6 +33,7 @@ from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, DataStore, SceneRecord
 from policies.targets import iou, random_fitting_pose, target_mask
+from robot_app.seed_failures import SeedFailures, run_seed
 from trials.coverage import flat_area_px, mask_coverage_px
 
 
