@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 from drivers.errors import RobotAppError
@@ -38,7 +39,7 @@ def run_seed(work: Callable[[int, C], R], seed: int, config: C) -> tuple[int, R 
 class SeedFailures:
     """The failed seeds of one run: each reported as it happens, all of them at the end."""
 
-    def __init__(self, out: object) -> None:
+    def __init__(self, out: Path) -> None:
         self.out = out
         self.failed: list[int] = []
         self.in_a_row = 0
