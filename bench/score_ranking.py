@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from policies.action_field import MirrorAveraged
-from policies.checkpoint import load_checkpoint, read_payload
+from policies.checkpoint import load_checkpoint
 from policies.store import DataStore
 from policies.ranking import random_target_ranking, ranking, ranking_of
 from policies.training_data import TrainingData
@@ -90,16 +90,16 @@ class Mirrored(torch.nn.Module):
         return {"score": torch.cat([self.mirrored(x[i : i + 1])["score"] for i in range(len(x))])}
 
 
-def unseen_states(data: TrainingData, stores: list[Path], checkpoints: list[Path]) -> np.ndarray:
-    """The states of ``data`` that none of ``checkpoints`` trained on, from what each recorded of its data."""
-    counts = [DataStore.open(p).n_scenes for p in stores]
-    first = np.cumsum([0] + counts[:-1])  # each store's first state in ``data``
+def unseen_states(data: TrainingData, stores: list[Path], scene_counts: list[int],
+                  trained_on: dict[str, dict]) -> np.ndarray:
+    """The states of ``data`` (read from ``stores``, holding ``scene_counts`` states each) that none of the
+    checkpoints trained on, from the data record each keeps (``trained_on``: name -> its ``extra["data"]``)."""
+    first = np.cumsum([0] + scene_counts[:-1])  # each store's first state in ``data``
     states = np.unique(data.raw_scene)
     unseen = np.ones(len(states), bool)
-    for path in checkpoints:
-        record = read_payload(path)["extra"].get("data", {})
+    for name, record in trained_on.items():
         if "validation_seeds" not in record:
-            raise SystemExit(f"{path} records no validation seeds: it cannot say which states it did not see")
+            raise SystemExit(f"{name} records no validation seeds: it cannot say which states it did not see")
         names = [Path(s.strip()) for s in record.get("store", "").split(",") if s.strip()]
         per_store = record.get("scenes_per_store")
         seen = np.zeros(len(states), bool)
@@ -107,7 +107,7 @@ def unseen_states(data: TrainingData, stores: list[Path], checkpoints: list[Path
             if store not in names:
                 continue
             # Without per-store counts (older checkpoints), all of a store it names counts as seen.
-            limit = per_store[names.index(store)] if per_store else counts[k]
+            limit = per_store[names.index(store)] if per_store else scene_counts[k]
             seen |= (states >= first[k]) & (states < first[k] + limit)
         seen &= ~np.isin(data.scene_seed[states], record["validation_seeds"])
         unseen &= ~seen
@@ -147,14 +147,19 @@ def main() -> None:
     from robot_app.datagen import scene_target_bank, scene_targets
 
     config = load_train_config(args.config)
-    data = TrainingData([DataStore.open(p) for p in args.store], config, scene_targets, scene_target_bank)
+    opened = [DataStore.open(p) for p in args.store]
+    scene_counts = [store.n_scenes for store in opened]  # before reading: a store may grow under a generator
+    data = TrainingData(opened, config, scene_targets, scene_target_bank)
+    # Each checkpoint read once: its network, and the record of the data it trained on.
+    loaded = {str(path): load_checkpoint(path, kind="action_field") for path in args.checkpoint or []}
     states = np.unique(data.raw_scene)
     if args.split == "val":
         states = states[np.isin(data.scene_seed[states], data.val_seeds)]
     elif args.split == "unseen":
         if not args.checkpoint:
             raise SystemExit("--split unseen needs the --checkpoint(s) whose unseen states to rank")
-        states = unseen_states(data, args.store, args.checkpoint)
+        states = unseen_states(data, args.store, scene_counts,
+                               {name: payload["extra"].get("data", {}) for name, (_, payload) in loaded.items()})
     stores = ", ".join(map(str, args.store))
     held = {"val": "held-out ", "unseen": "unseen ", "all": ""}[args.split]
     if args.sam_checkpoint:
@@ -169,8 +174,8 @@ def main() -> None:
         # One batch: the heuristic reads the masks of the batch's states by position.
         report(net, "the heuristic", data, states, f"{held}states of {stores} ({config.label})", batch=max(len(states), 1))
         return
-    nets = [load_checkpoint(path, kind="action_field")[0] for path in args.checkpoint]
-    candidates = list(zip(map(str, args.checkpoint), nets))
+    candidates = [(name, net) for name, (net, _) in loaded.items()]
+    nets = [net for _, net in candidates]
     if len(nets) > 1:
         candidates.append(("their average", AveragedFields(nets)))
     view = "mirror-averaged" if args.mirror_average else "one-image pass"

@@ -6,8 +6,6 @@ import numpy as np
 import torch
 
 from bench.score_ranking import AveragedFields, unseen_states
-from policies.checkpoint import save_checkpoint
-from policies.network import ActionFieldNet
 from policies.store import DataStore
 from policies.train_config import TrainConfig
 from policies.training_data import TrainingData
@@ -26,20 +24,16 @@ def test_unseen_states_are_the_validation_seeds_the_scenes_added_since_and_the_s
     a = _store(tmp_path / "a", range(0, 6), rng)  # states 0-5
     b = _store(tmp_path / "b", range(100, 103), rng)  # states 6-8
     data = TrainingData([DataStore.open(a), DataStore.open(b)], TrainConfig())
+    counts = [6, 3]
     # Trained on a's first four scenes (seed 1 held out for validation); b did not exist yet.
-    first = tmp_path / "first.pt"
-    save_checkpoint(first, ActionFieldNet(), extra={"data": {"store": str(a), "scenes_per_store": [4],
-                                                             "validation_seeds": [1]}})
-    assert unseen_states(data, [a, b], [first]).tolist() == [1, 4, 5, 6, 7, 8]
+    first = {"store": str(a), "scenes_per_store": [4], "validation_seeds": [1]}
+    assert unseen_states(data, [a, b], counts, {"first": first}).tolist() == [1, 4, 5, 6, 7, 8]
     # A second model that saw all of both but held out seed 101: only what both left unseen remains.
-    second = tmp_path / "second.pt"
-    save_checkpoint(second, ActionFieldNet(), extra={"data": {"store": f"{a}, {b}", "scenes_per_store": [6, 3],
-                                                              "validation_seeds": [1, 101]}})
-    assert unseen_states(data, [a, b], [first, second]).tolist() == [1, 7]
+    second = {"store": f"{a}, {b}", "scenes_per_store": [6, 3], "validation_seeds": [1, 101]}
+    assert unseen_states(data, [a, b], counts, {"first": first, "second": second}).tolist() == [1, 7]
     # An older checkpoint without per-store counts saw the whole of each store it names.
-    older = tmp_path / "older.pt"
-    save_checkpoint(older, ActionFieldNet(), extra={"data": {"store": str(a), "validation_seeds": [2]}})
-    assert unseen_states(data, [a, b], [older]).tolist() == [2, 6, 7, 8]
+    older = {"store": str(a), "validation_seeds": [2]}
+    assert unseen_states(data, [a, b], counts, {"older": older}).tolist() == [2, 6, 7, 8]
 
 
 class _Constant(torch.nn.Module):
