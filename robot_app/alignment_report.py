@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from robot_app.evaluation import EvalConfig
-from robot_app.eval_summary import _mean_se, _ordered, cells_of, coverage_at, write_summary_files
+from robot_app.eval_summary import _mean_se, _ordered, cells_of, coverage_at, failed_scenes, write_summary_files
 
 # SPEC section 5: IoU after 10 / 36 actions (Cloth Funnels and the action field at 36 only).
 PAPER_ALIGNMENT = {
@@ -57,7 +57,7 @@ def summarize_alignment(rows: list[dict], config: EvalConfig) -> list[AlignmentS
         curve = [float(np.mean([coverage_at(r["ious"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
         out.append(AlignmentSummary(policy, category, difficulty, len(ok), initial, early, early_se, late, late_se,
                                     coverage, float(np.mean(times)) if times else float("nan"),
-                                    len(mine) - len(ok), curve))
+                                    failed_scenes(mine, ok), curve))
     return out
 
 

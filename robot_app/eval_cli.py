@@ -98,6 +98,7 @@ def eval_cmd(
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
                     length_scale_for(name, pull_length_scale))
     from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
+    from robot_app.seed_failures import SeedFailures
 
     def reports(rows: list[dict]) -> list[Path]:
         return write_alignment_reports(out, rows, config) if align else write_reports(out, rows, config)
@@ -114,7 +115,8 @@ def eval_cmd(
         elif done < total:
             reports(read_results(out))  # a run stopped before its end leaves the tables of what it finished
 
-    rows = evaluate(out, config, progress, replace=replace)
+    failures = SeedFailures(out, "trial")
+    rows = evaluate(out, config, progress, replace=replace, failures=failures)
     bar.close()
     written = reports(rows)
     if align:
@@ -122,6 +124,7 @@ def eval_cmd(
     else:
         typer.echo(markdown_table(summarize(rows, config), config))
     typer.echo("wrote " + ", ".join(str(p) for p in written))
+    failures.finish()  # after the reports: the tables hold every trial that did finish
 
 
 def compare_cmd(

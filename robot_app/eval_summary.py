@@ -60,6 +60,11 @@ def cells_of(rows: list[dict], config: EvalConfig) -> Iterator[tuple[tuple[str, 
                 yield (policy, category, difficulty), mine
 
 
+def failed_scenes(mine: list[dict], finished: list[dict]) -> int:
+    """Scenes of one cell whose trial failed and did not finish since (a rerun retries a failed trial)."""
+    return len({r["seed"] for r in mine} - {r["seed"] for r in finished})
+
+
 def summarize(rows: list[dict], config: EvalConfig) -> list[CellSummary]:
     """Every policy and task in ``rows``: those ``config`` names first, then what earlier runs of the folder added.
 
@@ -75,7 +80,7 @@ def summarize(rows: list[dict], config: EvalConfig) -> list[CellSummary]:
         times = [t for r in ok for t in r["decision_ms"]]
         curve = [float(np.mean([coverage_at(r["coverages"], k) for r in ok])) for k in range(config.max_actions + 1)] if ok else []
         out.append(CellSummary(policy, category, difficulty, len(ok), init, a3, a3_se, fin, fin_se,
-                               float(np.mean(times)) if times else float("nan"), len(mine) - len(ok), curve))
+                               float(np.mean(times)) if times else float("nan"), failed_scenes(mine, ok), curve))
     return out
 
 

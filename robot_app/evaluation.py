@@ -16,6 +16,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 from mock_hardware.physics import PHYSICS_VERSION, CellPhysics, physics_with
 from policies.store import recorded_physics_version
 from policies.splits import EVAL_SEED_START, check_split
+from robot_app.seed_failures import SeedFailures
 
 RESULTS_NAME = "results.jsonl"
 TARGET_KINDS = ("paper", "random")
@@ -324,6 +326,9 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
         except RobotAppError as exc:
             rows.append({**row, "error": str(exc)})
             continue
+        except Exception:  # a fault of this one trial (the simulator, a library): reported, the evaluation goes on
+            rows.append({**row, "error": "unexpected failure", "traceback": traceback.format_exc()})
+            continue
         decision_ms = [t["policy"] for t in result.timings_ms if "policy" in t]
         rows.append({**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
                      "decision_ms": decision_ms, **({"ious": result.ious} if result.ious else {})})
@@ -351,12 +356,17 @@ def _init_worker() -> None:
 
 
 def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None] | None = None,
-             replace: bool = False) -> list[dict]:
+             replace: bool = False, failures: SeedFailures | None = None) -> list[dict]:
     """Run what is not yet in ``out`` and return every row there.
 
     With ``replace``, results of a named policy made by other weights are
     first set aside (``set_aside``) so that they run again with these.
+    A trial that fails unexpectedly is noted in ``failures`` (reported at once; a few in a row stop the run)
+    and runs again next time; given no ``failures``, the run raises at its end if any trial failed, and a
+    caller that passes its own calls ``finish`` when it has written its reports.
     """
+    own_failures = failures is None
+    failures = SeedFailures(out, "trial") if failures is None else failures
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     weights = weights_ids(config)
@@ -392,7 +402,15 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
             finished += 1
             if progress:
                 progress(finished, total)
+            for row in rows:
+                failures.note(trial_name(row), row.get("traceback"))
+    if own_failures:
+        failures.finish()
     return read_results(out)
+
+
+def trial_name(row: dict) -> str:
+    return f"{row['category']} {row['difficulty']} {row['seed']} ({row['policy']})"
 
 
 def _jobs_to_run(out: Path, config: EvalConfig) -> list[tuple]:

@@ -376,3 +376,39 @@ def test_eval_runs_only_the_outline_files_it_is_given_unless_categories_are_name
     result = CliRunner().invoke(app, common + ["--categories", "towel", "--out", str(tmp_path / "b")])
     assert result.exit_code == 0, result.output
     assert ran == ["towel", "apron"]
+
+
+def test_a_trial_that_fails_unexpectedly_is_reported_the_rest_run_and_the_same_command_retries_it(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import robot_app.trial_setup as trial_setup
+    from robot_app.cli import app
+    from robot_app.seed_failures import RunIncomplete
+
+    make_runner = trial_setup.runner_on_cell
+    faulty = {1_000_000}
+
+    def runner_with_a_fault(cell, setup, *args, **kwargs):
+        runner = make_runner(cell, setup, *args, **kwargs)
+        if setup.seed in faulty:
+            def crash():
+                raise FloatingPointError("a solver blow-up on this scene")
+            runner.run = crash
+        return runner
+
+    monkeypatch.setattr(trial_setup, "runner_on_cell", runner_with_a_fault)
+    command = ["eval", "--policies", "heuristic", "--categories", "towel", "--difficulties", "easy", "--scenes", "2",
+               "--max-actions", "1", "--plateau-actions", "0", "--workers", "1", "--out", str(tmp_path)]
+    result = CliRunner().invoke(app, command)
+    assert isinstance(result.exception, RunIncomplete)
+    assert "towel easy 1000000 (heuristic)" in str(result.exception)
+    (cell,) = json.loads((tmp_path / "results.json").read_text())
+    assert (cell["n"], cell["errors"]) == (1, 1)  # the other scene ran and is in the tables
+    assert "FloatingPointError" in next(r for r in read_results(tmp_path) if "error" in r)["traceback"]
+
+    faulty.clear()  # the cause mended: the same command runs only the failed trial
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 0, result.output
+    (cell,) = json.loads((tmp_path / "results.json").read_text())
+    assert (cell["n"], cell["errors"]) == (2, 0)
+    assert sum("coverages" in r for r in read_results(tmp_path)) == 2

@@ -10,7 +10,7 @@ from policies.store import DataStore
 from robot_app import datagen, expert_data
 from robot_app.datagen import GenerationConfig
 from robot_app.expert_data import ExpertDataConfig
-from robot_app.seed_failures import GenerationIncomplete
+from robot_app.seed_failures import RunIncomplete
 from tests.test_training import _scene
 
 
@@ -25,7 +25,7 @@ def _scenes_failing_on(failing: set[int]):
 def test_a_failing_seed_is_left_out_reported_and_retried_by_the_same_command(tmp_path, monkeypatch, capsys):
     out = tmp_path / "store"
     monkeypatch.setattr(datagen, "generate_scene", _scenes_failing_on({2}))
-    with pytest.raises(GenerationIncomplete, match=r"1 seed\(s\) failed and were left out \(2;.*Run the same command again"):
+    with pytest.raises(RunIncomplete, match=r"1 seed\(s\) failed and were left out \(2;.*Run the same command again"):
         datagen.generate(out, range(5), GenerationConfig())
     assert sorted(DataStore.open(out).scene_seeds()) == [0, 1, 3, 4]  # the seeds after it ran too
     assert "seed 2 failed and was left out (RuntimeError: TopologyException on seed 2)" in capsys.readouterr().err
@@ -36,7 +36,7 @@ def test_a_failing_seed_is_left_out_reported_and_retried_by_the_same_command(tmp
 
 def test_failures_in_a_row_stop_the_run_and_a_deliberate_error_stops_it_at_once(tmp_path, monkeypatch):
     monkeypatch.setattr(datagen, "generate_scene", _scenes_failing_on({1, 2, 3}))
-    with pytest.raises(GenerationIncomplete, match=r"3 seeds in a row failed \(1, 2, 3;"):
+    with pytest.raises(RunIncomplete, match=r"3 seeds in a row failed \(1, 2, 3;"):
         datagen.generate(tmp_path / "a", range(10), GenerationConfig())
     assert sorted(DataStore.open(tmp_path / "a").scene_seeds()) == [0]  # it did not go on to seed 4
 
@@ -52,7 +52,7 @@ def test_the_expert_generator_leaves_a_failed_seed_out_without_calling_it_empty(
     out = tmp_path / "expert"
     failing = _scenes_failing_on({7})
     monkeypatch.setattr(expert_data, "generate_seed", lambda seed, config: [failing(seed, config)])
-    with pytest.raises(GenerationIncomplete, match=r"\(7;"):
+    with pytest.raises(RunIncomplete, match=r"\(7;"):
         expert_data.generate_expert(out, range(5, 9), ExpertDataConfig())
     store = DataStore.open(out)
     assert sorted(store.scene_seeds()) == [5, 6, 8]
