@@ -365,9 +365,9 @@ def evaluate(out: Path, config: EvalConfig, progress: Callable[[int, int], None]
     and runs again next time; given no ``failures``, the run raises at its end if any trial failed, and a
     caller that passes its own calls ``finish`` when it has written its reports.
     """
+    out = Path(out)
     own_failures = failures is None
     failures = SeedFailures(out, "trial") if failures is None else failures
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     weights = weights_ids(config)
     if replace:
