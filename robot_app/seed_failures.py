@@ -1,12 +1,12 @@
 """A long data run survives one seed's unexpected failure: that seed is reported and left out, the run goes on.
 
-The same holds for an evaluation's trials (``what="trial"``): one trial's fault costs that trial, which runs
-again when the same command is run again.
-
 Generation runs for hours unattended; a fault the simulator or a library meets on one seed in thousands
 (a degenerate fold, a solver blow-up nobody caught) should cost that seed, not the night. A deliberate
 robot-app error (bad input, a missing checkpoint) still ends the run at once with its message, and so do a
 few failures in a row: then something is wrong with every seed, not with one.
+
+The same holds for an evaluation's trials (``what="trial"``): one trial's fault costs that trial, which runs
+again when the same command is run again.
 """
 
 from __future__ import annotations
