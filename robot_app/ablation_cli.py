@@ -138,12 +138,13 @@ def learning_curve(
     data: Annotated[list[Path], typer.Option(help="Stores to train on (repeat), e.g. data/long_sleeve_expert.")],
     fractions: Annotated[str, typer.Option(help="Comma-separated shares of the scene seeds, one model each.")] = "0.125,0.25,0.5,1",
     max_seeds: Annotated[int, typer.Option(help="Pin the curve to the stores' first N scene seeds (0: all they hold now).", min=0)] = 0,
+    training_seeds: Annotated[Optional[str], typer.Option(help="Comma-separated training seeds, one run each a point (runs of one recipe can end far apart in trials); default: the recipe's seed.")] = None,
     config: Annotated[Path, typer.Option(help="Training recipe of every point.")] = Path("configs/experiments/field_score.toml"),
     epochs: Annotated[Optional[int], typer.Option(help="Override the recipe's epochs.", min=1)] = None,
     threads: Annotated[Optional[int], typer.Option(help="Training threads.", min=1)] = None,
     bf16: Annotated[Optional[bool], typer.Option("--bf16/--fp32", help="Override the recipe's bf16 autocast.")] = None,
-    runs: Annotated[Path, typer.Option(help="Training folders: RUNS/f<share>.")] = Path("runs/learning_curve"),
-    evals: Annotated[Path, typer.Option(help="Evaluation folders: EVALS/f<share>.")] = Path("results/evaluations/learning_curve"),
+    runs: Annotated[Path, typer.Option(help="Training folders: RUNS/f<share> (the recipe's seed), RUNS/f<share>_seed<N>.")] = Path("runs/learning_curve"),
+    evals: Annotated[Path, typer.Option(help="Evaluation folders, named as the training folders.")] = Path("results/evaluations/learning_curve"),
     baseline: Annotated[Path, typer.Option(help="Evaluation folder with the heuristic and the shipped action field on the same scenes.")] = Path("results/evaluations/smoothing"),
     categories: Annotated[str, typer.Option(help="Comma-separated garment categories (hard scenes).")] = "long_sleeve,tshirt",
     scenes: Annotated[int, typer.Option(help="Evaluation scenes per category.", min=2)] = 30,
@@ -151,18 +152,23 @@ def learning_curve(
     out: Annotated[Path, typer.Option(help="Table (.md), plot (.png) and figures (.json) are written here, without suffix.")] = Path("results/tables/learning_curve"),
 ) -> None:
     """Train the action field from scratch on growing shares of a store, evaluate each on the same hard scenes,
-    and plot final coverage against the labelled pulls (does more data still pay?)."""
+    and plot final coverage against the labelled pulls (does more data still pay?); with several --training-seeds each point is the mean of its runs."""
     import json
+
+    import numpy as np
 
     from policies.store import DataStore
     from policies.train import train
     from policies.train_config import load_train_config
     from robot_app.evaluation import EvalConfig, evaluate
     from robot_app.eval_summary import write_reports
-    from robot_app.learning_curve import (CurvePoint, baseline_rows, finals, fractions_of, per_category, pooled,
-                                          point_config, training_facts, write_curve)
+    from robot_app.learning_curve import (CurvePoint, baseline_rows, finals, fractions_of, mean_over_runs,
+                                          per_category, pooled, point_config, run_tag, training_facts,
+                                          training_seeds_of, write_curve)
 
     shares = fractions_of(fractions)
+    recipe_seed = load_train_config(config).seed
+    run_seeds = training_seeds_of(training_seeds) if training_seeds else [recipe_seed]
     held = sum(len(set(DataStore.open(p).read_scenes(with_images=False)["seed"].tolist())) for p in data)
     seeds = max_seeds or held
     if seeds > held:
@@ -172,9 +178,10 @@ def learning_curve(
                       workers=workers)
     reference_rows = baseline_rows(baseline, base)
     heuristic = finals(reference_rows, "heuristic", base)
-    points = []
-    for share in shares:
-        tag = f"f{share:g}"
+
+    def run_point(share: float, run_seed: int) -> tuple[dict, dict]:
+        """One training run of a point, and its evaluation (read back when both are finished)."""
+        tag = run_tag(share, None if run_seed == recipe_seed else run_seed)
         last, facts_file = runs / tag / "last.pt", evals / tag / "training.json"
         trained = training_facts(last) if last.exists() else {}
         if trained:
@@ -182,23 +189,32 @@ def learning_curve(
             if pinned not in (None, seeds):
                 raise ConfigError(f"{runs / tag} was trained on the first {pinned} scene seeds, not {seeds}: pass "
                                   f"--max-seeds {pinned}, or another --runs")
-        cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "bf16": bf16, "data_fraction": share, "max_seeds": seeds})
+        cfg = load_train_config(config, {"epochs": epochs, "threads": threads, "bf16": bf16, "data_fraction": share,
+                                         "max_seeds": seeds, "seed": run_seed})
         evaluation = point_config(base, last)
         finished = finished_rows(evals / tag, evaluation)
         if finished is not None and facts_file.exists() and not last.exists():
-            typer.echo(f"share {share:g}: reading the finished evaluation in {evals / tag} ({runs / tag} holds no model)")
-            rows, facts = finished, json.loads(facts_file.read_text())
-        else:
-            typer.echo(f"share {share:g}: training in {runs / tag}")
-            last = train(data, runs / tag, cfg, progress=typer.echo)
-            facts = {k: v for k, v in training_facts(last).items() if k != "max_seeds"}
-            typer.echo(f"share {share:g}: {facts.get('samples')} labelled pulls; evaluating in {evals / tag}")
-            rows = evaluate(evals / tag, evaluation)
-            write_reports(evals / tag, rows, evaluation)
-            facts_file.write_text(json.dumps({**facts, "fraction": share, "max_seeds": seeds}, indent=2) + "\n")
-        values = finals(rows, "action_field", evaluation)
+            typer.echo(f"{tag}: reading the finished evaluation in {evals / tag} ({runs / tag} holds no model)")
+            return finals(finished, "action_field", evaluation), json.loads(facts_file.read_text())
+        typer.echo(f"{tag}: training in {runs / tag}")
+        last = train(data, runs / tag, cfg, progress=typer.echo)
+        facts = {k: v for k, v in training_facts(last).items() if k != "max_seeds"}
+        typer.echo(f"{tag}: {facts.get('samples')} labelled pulls; evaluating in {evals / tag}")
+        rows = evaluate(evals / tag, evaluation)
+        write_reports(evals / tag, rows, evaluation)
+        facts_file.write_text(json.dumps({**facts, "fraction": share, "max_seeds": seeds, "training_seed": run_seed},
+                                         indent=2) + "\n")
+        return finals(rows, "action_field", evaluation), facts
+
+    points = []
+    for share in shares:
+        done = [run_point(share, s) for s in run_seeds]
+        each = [values for values, _ in done]
+        facts = done[0][1]
+        values = mean_over_runs(each)
         points.append(CurvePoint(share, int(facts.get("samples", 0)), int(facts.get("seeds", 0)),
-                                 pooled("action_field", values, heuristic), per_category(values)))
+                                 pooled("action_field", values, heuristic), per_category(values),
+                                 tuple(float(np.mean(list(v.values()))) for v in each)))
     references = [pooled("heuristic", heuristic, heuristic),
                   pooled("action field (shipped)", finals(reference_rows, "action_field", base), heuristic)]
     written = write_curve(points, references, base, out)

@@ -35,8 +35,32 @@ class CurvePoint:
     fraction: float
     pulls: int  # labelled pulls the model saw (before pruning)
     seeds: int  # scene seeds they came from
-    final: PooledFinal
+    final: PooledFinal  # per scene, the mean over the point's training runs
     per_category: dict[str, float]
+    runs: tuple[float, ...] = ()  # each training run's own mean final coverage
+
+
+def training_seeds_of(text: str) -> list[int]:
+    try:
+        values = list(dict.fromkeys(int(v) for v in text.split(",") if v.strip()))
+    except ValueError:
+        values = []
+    if not values or any(v < 0 for v in values):
+        raise ConfigError(f"--training-seeds {text!r}: give seeds >= 0, e.g. 0,1,2")
+    return values
+
+
+def run_tag(share: float, training_seed: int | None) -> str:
+    """The folder name of one training run of a point; the recipe's own seed (None) keeps the name of a curve
+    of one run a point, so its finished runs are read back."""
+    return f"f{share:g}" if training_seed is None else f"f{share:g}_seed{training_seed}"
+
+
+def mean_over_runs(runs: list[dict[tuple, float]]) -> dict[tuple, float]:
+    """Per scene, the mean final coverage over the runs that all finished it: a point's outcome with the
+    run-to-run spread of training averaged out, still paired by scene with the baseline."""
+    keys = set.intersection(*(set(r) for r in runs))
+    return {k: float(np.mean([r[k] for r in runs])) for k in keys}
 
 
 def fractions_of(text: str) -> list[float]:
@@ -97,14 +121,16 @@ def write_curve(points: list[CurvePoint], references: list[PooledFinal], config:
     cats = ", ".join(config.categories)
     lines = [f"Learning curve of the action field: final coverage over {config.scenes} hard scenes each of {cats} "
              f"(pooled, mean ± s.e.), at most {config.max_actions} actions; each point trained from scratch with the "
-             "same recipe; paired against the heuristic on the same scenes.", "",
+             "same recipe, its final coverage per scene the mean over its training runs (seeds); paired against the "
+             "heuristic on the same scenes.", "",
              "| share of the store | scene seeds | labelled pulls | final coverage | paired vs heuristic | "
-             + " | ".join(config.categories) + " |",
-             "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in config.categories) + " |"]
+             + " | ".join(config.categories) + " | training runs, each |",
+             "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in config.categories) + " | --- |"]
     for p in points:
         lines.append(f"| {p.fraction:g} | {p.seeds} | {p.pulls} | {p.final.mean:.3f} ± {p.final.se:.3f} | "
                      f"{p.final.paired:+.3f} ± {p.final.paired_se:.3f} | "
-                     + " | ".join(f"{p.per_category.get(c, float('nan')):.3f}" for c in config.categories) + " |")
+                     + " | ".join(f"{p.per_category.get(c, float('nan')):.3f}" for c in config.categories)
+                     + f" | {len(p.runs)}: " + ", ".join(f"{r:.3f}" for r in p.runs) + " |")
     lines += ["", "| reference | final coverage | paired vs heuristic |", "| --- | --- | --- |"]
     for r in references:
         paired = "—" if r.paired is None or r.policy == "heuristic" else f"{r.paired:+.3f} ± {r.paired_se:.3f}"
@@ -128,6 +154,9 @@ def _plot(points: list[CurvePoint], references: list[PooledFinal], path: Path) -
     x = [p.pulls for p in points]
     ax.errorbar(x, [p.final.mean for p in points], yerr=[p.final.se for p in points], marker="o", capsize=3,
                 label="action field, trained from scratch")
+    if any(len(p.runs) > 1 for p in points):
+        ax.scatter([p.pulls for p in points for _ in p.runs], [r for p in points for r in p.runs], s=12,
+                   color="C0", alpha=0.4, label="each training run")
     for r, style in zip(references, ("--", ":", "-.")):
         ax.axhline(r.mean, color="k", linestyle=style, linewidth=1, label=f"{r.policy} ({r.mean:.3f})")
     ax.set_xscale("log", base=2)

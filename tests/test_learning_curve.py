@@ -80,11 +80,26 @@ def test_the_curve_is_tabulated_from_finished_points_and_refuses_a_baseline_of_o
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     table = (tmp_path / "curve.md").read_text()
-    assert "| 0.5 | 4 | 4 | 0.600 ± 0.029 | +0.000 ± 0.029 | 0.600 |" in table
-    assert "| 1 | 8 | 8 | 0.720 ± 0.012 | +0.120 ± 0.012 | 0.720 |" in table
+    assert "| 0.5 | 4 | 4 | 0.600 ± 0.029 | +0.000 ± 0.029 | 0.600 | 1: 0.600 |" in table
+    assert "| 1 | 8 | 8 | 0.720 ± 0.012 | +0.120 ± 0.012 | 0.720 | 1: 0.720 |" in table
     assert "| action field (shipped) | 0.620 ± 0.000 | +0.020 ± 0.000 |" in table
     assert (tmp_path / "curve.png").stat().st_size > 0
     assert json.loads((tmp_path / "curve.json").read_text())["points"][1]["pulls"] == 8
+
+    # A second training seed a point: its runs are read back beside the first, and each point is their mean by scene.
+    for share, finals_ in (("0.5", (0.65, 0.70, 0.75)), ("1", (0.60, 0.62, 0.64))):
+        folder = tmp_path / "evals" / f"f{share}_seed1"
+        _folder(folder, [_row("action_field", "long_sleeve", s, v) for s, v in zip(seeds, finals_)], config)
+        (folder / "training.json").write_text(json.dumps({"samples": 4 if share == "0.5" else 8, "seeds": 4 if share == "0.5" else 8}))
+    result = CliRunner().invoke(app, args + ["--training-seeds", "0,1"])
+    assert result.exit_code == 0, result.output
+    table = (tmp_path / "curve.md").read_text()
+    assert "| 0.5 | 4 | 4 | 0.650 ± 0.029 | +0.050 ± 0.029 | 0.650 | 2: 0.600, 0.700 |" in table
+    assert "| 1 | 8 | 8 | 0.670 ± 0.012 | +0.070 ± 0.012 | 0.670 | 2: 0.720, 0.620 |" in table
+    assert json.loads((tmp_path / "curve.json").read_text())["points"][1]["runs"] == pytest.approx([0.72, 0.62])
+    for bad in ("-1", "one", ","):
+        result = CliRunner().invoke(app, args + ["--training-seeds", bad])
+        assert isinstance(result.exception, ConfigError) and "--training-seeds" in str(result.exception)
 
     # More seeds than the store holds, and a baseline made with another action budget: refused, nothing trained.
     result = CliRunner().invoke(app, args + ["--max-seeds", "9"])
