@@ -152,7 +152,8 @@ def learning_curve(
     out: Annotated[Path, typer.Option(help="Table (.md), plot (.png) and figures (.json) are written here, without suffix.")] = Path("results/tables/learning_curve"),
 ) -> None:
     """Train the action field from scratch on growing shares of a store, evaluate each on the same hard scenes,
-    and plot final coverage against the labelled pulls (does more data still pay?); with several --training-seeds each point is the mean of its runs."""
+    and plot final coverage against the labelled pulls (does more data still pay?); with several --training-seeds
+    each point is the mean of its runs."""
     import json
 
     import numpy as np
