@@ -182,7 +182,7 @@ def learning_curve(
 
     def run_point(share: float, run_seed: int) -> tuple[dict, dict]:
         """One training run of a point, and its evaluation (read back when both are finished)."""
-        tag = run_tag(share, None if run_seed == recipe_seed else run_seed)
+        tag = run_tag(share, run_seed, recipe_seed)
         last, facts_file = runs / tag / "last.pt", evals / tag / "training.json"
         trained = training_facts(last) if last.exists() else {}
         if trained:

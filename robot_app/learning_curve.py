@@ -50,10 +50,10 @@ def training_seeds_of(text: str) -> list[int]:
     return values
 
 
-def run_tag(share: float, training_seed: int | None) -> str:
-    """The folder name of one training run of a point; the recipe's own seed (None) keeps the name of a curve
-    of one run a point, so its finished runs are read back."""
-    return f"f{share:g}" if training_seed is None else f"f{share:g}_seed{training_seed}"
+def run_tag(share: float, training_seed: int, recipe_seed: int) -> str:
+    """The folder name of one training run of a point; the recipe's own seed keeps the name of a curve of one
+    run a point, so its finished runs are read back."""
+    return f"f{share:g}" if training_seed == recipe_seed else f"f{share:g}_seed{training_seed}"
 
 
 def mean_over_runs(runs: list[dict[tuple, float]]) -> dict[tuple, float]:

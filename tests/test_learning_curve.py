@@ -70,10 +70,14 @@ def test_the_curve_is_tabulated_from_finished_points_and_refuses_a_baseline_of_o
     seeds = range(FIRST, FIRST + 3)
     _folder(tmp_path / "base", [_row("heuristic", "long_sleeve", s, 0.60) for s in seeds]
             + [_row("action_field", "long_sleeve", s, 0.62) for s in seeds], config)
-    for share, finals_ in (("0.5", (0.55, 0.60, 0.65)), ("1", (0.70, 0.72, 0.74))):
-        folder = tmp_path / "evals" / f"f{share}"
+
+    def finished_run(tag: str, share: str, finals_: tuple[float, ...]) -> None:
+        folder = tmp_path / "evals" / tag
         _folder(folder, [_row("action_field", "long_sleeve", s, v) for s, v in zip(seeds, finals_)], config)
         (folder / "training.json").write_text(json.dumps({"samples": 4 if share == "0.5" else 8, "seeds": 4 if share == "0.5" else 8}))
+
+    for share, finals_ in (("0.5", (0.55, 0.60, 0.65)), ("1", (0.70, 0.72, 0.74))):
+        finished_run(f"f{share}", share, finals_)
     args = ["ablation", "learning-curve", "--data", str(store), "--fractions", "0.5,1", "--runs", str(tmp_path / "runs"),
             "--evals", str(tmp_path / "evals"), "--baseline", str(tmp_path / "base"), "--categories", "long_sleeve",
             "--scenes", "3", "--workers", "1", "--out", str(tmp_path / "curve")]
@@ -88,9 +92,7 @@ def test_the_curve_is_tabulated_from_finished_points_and_refuses_a_baseline_of_o
 
     # A second training seed a point: its runs are read back beside the first, and each point is their mean by scene.
     for share, finals_ in (("0.5", (0.65, 0.70, 0.75)), ("1", (0.60, 0.62, 0.64))):
-        folder = tmp_path / "evals" / f"f{share}_seed1"
-        _folder(folder, [_row("action_field", "long_sleeve", s, v) for s, v in zip(seeds, finals_)], config)
-        (folder / "training.json").write_text(json.dumps({"samples": 4 if share == "0.5" else 8, "seeds": 4 if share == "0.5" else 8}))
+        finished_run(f"f{share}_seed1", share, finals_)
     result = CliRunner().invoke(app, args + ["--training-seeds", "0,1"])
     assert result.exit_code == 0, result.output
     table = (tmp_path / "curve.md").read_text()
