@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from drivers.errors import PolicyError
+from policies.ensemble import ActionFieldEnsemble
 from policies.network import NetworkConfig
 from policies.registry import NETWORKS, network_class, network_kind_of
 
@@ -19,12 +20,15 @@ KINDS = tuple(NETWORKS)
 
 
 def save_checkpoint(path: Path, net, extra: dict | None = None, half: bool = False, optimizer=None) -> None:
-    """``net``: an ActionFieldNet or a SpatialActionMapNet (the kind is recorded)."""
+    """``net``: an ActionFieldNet, an ActionFieldEnsemble or a SpatialActionMapNet (the kind is recorded)."""
     state = net.state_dict()
     if half:
         state = {k: (v.half() if v.is_floating_point() else v) for k, v in state.items()}
-    payload = {"format": CHECKPOINT_FORMAT, "kind": network_kind_of(net), "network": net.config.to_dict(), "model": state,
-               "extra": extra or {}}
+    ensemble = isinstance(net, ActionFieldEnsemble)
+    payload = {"format": CHECKPOINT_FORMAT, "kind": "action_field" if ensemble else network_kind_of(net),
+               "network": net.config.to_dict(), "model": state, "extra": extra or {}}
+    if ensemble:
+        payload["members"] = len(net.members)
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
     path = Path(path)
@@ -63,9 +67,12 @@ def load_checkpoint(path: Path, kind: str | None = None) -> tuple:
     if kind is not None and found != kind:
         raise PolicyError(f"checkpoint {path} holds a {found} network, not a {kind} one; pass the right --checkpoint")
     try:
-        net = network_class(found)(NetworkConfig.from_dict(payload["network"]))
+        config = NetworkConfig.from_dict(payload["network"])
+        members = int(payload.get("members", 0))
+        net = (ActionFieldEnsemble([network_class(found)(config) for _ in range(members)]) if members
+               else network_class(found)(config))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()})
-    except (TypeError, RuntimeError, KeyError) as exc:
+    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
         raise PolicyError(f"checkpoint {path} does not match this network ({str(exc)[:200]}); retrain it") from None
     net.eval()
     return net, payload

@@ -108,6 +108,15 @@ def _inference_line(train_config: dict) -> str:
             "one-image pass (`policies/action_field.py` says why).")
 
 
+def _ensemble_section(members: list[dict]) -> list[str]:
+    if not members:
+        return []
+    rows = [f"- `{m['from']}`: training seed {m.get('seed')}, {m.get('samples')} labelled pulls" for m in members]
+    return ["## Ensemble", "",
+            f"The mean of {len(members)} action fields' maps (`policies/ensemble.py`), one network to the runtimes; "
+            "the training section below is the first member's.", "", *rows, ""]
+
+
 def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None,
                      figures: list[Path] | None = None) -> Path:
     extra = payload.get("extra", {})
@@ -120,6 +129,7 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         "",
         *([_inference_line(extra.get("train_config", {})), ""]
           if payload.get("kind", "action_field") == "action_field" else []),
+        *_ensemble_section(extra.get("ensemble_of", [])),
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
            "validation scenes):", "", *figure_lines, ""] if figure_lines else []),

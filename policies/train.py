@@ -157,7 +157,10 @@ def train(
         if init_from is not None:
             if config.network:
                 raise ConfigError(f"--init-from {init_from} brings its own network; drop the config's [network] section")
-            net, _ = load_checkpoint(init_from, kind=config.model)
+            net, payload = load_checkpoint(init_from, kind=config.model)
+            if payload.get("members"):
+                raise ConfigError(f"--init-from {init_from} is an ensemble of {payload['members']} models; start "
+                                  "from one of the checkpoints it was made of")
             progress(f"starting from the weights of {init_from}")
         else:
             net = kind(network or NetworkConfig.from_dict({**config.network, "width": w, "height": h}))

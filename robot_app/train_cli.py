@@ -47,21 +47,36 @@ def train_cmd(
 
 
 def export_checkpoint(
-    source: Annotated[Path, typer.Option("--from", help="Training checkpoint (e.g. runs/train/last.pt).")],
+    sources: Annotated[list[Path], typer.Option("--from", help="Training checkpoint (e.g. runs/train/last.pt); "
+                                                "repeat to ship the mean of several action fields (an ensemble).")],
     dest: Annotated[Path, typer.Option("--to", help="Where to write the shipping checkpoint.")] = Path("policies/checkpoints/action_field.pt"),
     eval_dir: Annotated[Optional[list[Path]], typer.Option("--eval", help="`robot-app eval` output folders to put in the model card.")] = None,
 ) -> None:
     """Write a training checkpoint as a shipping one (fp16 weights, no optimizer state) and its model card."""
+    from drivers.errors import PolicyError
     from policies.checkpoint import load_checkpoint, save_checkpoint
+    from policies.ensemble import ActionFieldEnsemble
     from policies.model_card import copy_training_figures, write_model_card
 
-    net, payload = load_checkpoint(source)
+    loaded = [load_checkpoint(source) for source in sources]
+    net, payload = loaded[0]
     extra = {k: v for k, v in payload["extra"].items()}
-    extra["exported_from"] = str(source)
+    extra["exported_from"] = " + ".join(map(str, sources))
+    if len(loaded) > 1:
+        if any(p.get("kind", "action_field") != "action_field" or p.get("members") for _, p in loaded):
+            raise typer.BadParameter("an ensemble is made of single action-field checkpoints", param_hint="--from")
+        try:
+            net = ActionFieldEnsemble([member for member, _ in loaded])
+        except PolicyError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--from") from None
+        # The card's training section is the first member's; each member's own run is named here.
+        extra["ensemble_of"] = [{"from": str(s), "seed": p["extra"].get("train_config", {}).get("seed"),
+                                 "samples": p["extra"].get("data", {}).get("samples")} for s, (_, p) in zip(sources, loaded)]
     save_checkpoint(dest, net, extra, half=True)
     try:
-        figures = copy_training_figures(source.parent, dest.with_name(dest.stem + "_training"))
+        figures = copy_training_figures(sources[0].parent, dest.with_name(dest.stem + "_training"))
         card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir, figures)
     except FileNotFoundError as exc:
         raise typer.BadParameter(str(exc), param_hint="--eval") from None
-    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}) and {card}")
+    members = f", the mean of {len(sources)} action fields" if len(sources) > 1 else ""
+    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}{members}) and {card}")

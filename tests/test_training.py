@@ -337,7 +337,7 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         from robot_app.train_cli import export_checkpoint
 
         shipped = tmp_path / "ship" / "action_field.pt"
-        export_checkpoint(source=last, dest=shipped, eval_dir=None)
+        export_checkpoint(sources=[last], dest=shipped, eval_dir=None)
         card = (tmp_path / "ship" / "action_field.md").read_text()
         assert "6 scenes, 60 labelled pulls" in card and "epochs: 2" in card
         assert "made with physics version 1" in card  # the synthetic store records none: the first one
@@ -347,10 +347,10 @@ def test_training_checkpoints_each_epoch_resumes_and_the_policy_loads(synthetic_
         evaluated = tmp_path / "eval"
         evaluated.mkdir()
         (evaluated / "results.md").write_text("| policy | tshirt hard |\n| --- | --- |\n| action_field | 0.5 |")
-        export_checkpoint(source=last, dest=shipped, eval_dir=[evaluated])
+        export_checkpoint(sources=[last], dest=shipped, eval_dir=[evaluated])
         assert "| action_field | 0.5 |" in (tmp_path / "ship" / "action_field.md").read_text()
         with pytest.raises(typer.BadParameter, match="robot-app eval"):
-            export_checkpoint(source=last, dest=shipped, eval_dir=[tmp_path / "nowhere"])
+            export_checkpoint(sources=[last], dest=shipped, eval_dir=[tmp_path / "nowhere"])
         payload3 = torch.load(shipped, weights_only=False)
         assert "optimizer" not in payload3 and payload3["model"]["encoder.conv1.weight"].dtype == torch.float16
         assert shipped.stat().st_size < 0.6 * last.stat().st_size
@@ -404,6 +404,13 @@ def test_fine_tuning_starts_from_the_given_weights_with_a_fresh_schedule(synthet
         train(synthetic_store, tmp_path / "bad", still, init_from=small, progress=lambda _: None)
     with pytest.raises(ConfigError, match="not both"):
         train(synthetic_store, tmp_path / "bad2", still, init_from=source, backbone_weights=small, progress=lambda _: None)
+    # An ensemble is several networks: fine-tuning starts from one of them.
+    from policies.ensemble import ActionFieldEnsemble
+
+    ensemble = tmp_path / "ensemble.pt"
+    save_checkpoint(ensemble, ActionFieldEnsemble([src_net, net]))
+    with pytest.raises(ConfigError, match="ensemble of 2 models"):
+        train(synthetic_store, tmp_path / "bad3", still, init_from=ensemble, progress=lambda _: None)
 
 
 def test_the_config_network_section_shapes_the_trained_network(synthetic_store, tmp_path):
