@@ -32,3 +32,12 @@ class ActionFieldEnsemble(nn.Module):
         outputs = [member(x) for member in self.members]
         # cos and sin are averaged as a vector: the policy takes the angle of the mean.
         return {key: torch.stack([out[key] for out in outputs]).mean(0) for key in outputs[0]}
+
+
+def ensemble_of_checkpoints(loaded: list[tuple]) -> tuple[ActionFieldEnsemble, list[dict]]:
+    """The ensemble of loaded ``(net, payload)`` checkpoints, and what each member's card line says of it."""
+    if any(payload.get("kind", "action_field") != "action_field" or payload.get("members") for _, payload in loaded):
+        raise PolicyError("an ensemble is made of single action-field checkpoints")
+    members = [{"seed": payload["extra"].get("train_config", {}).get("seed"),
+                "samples": payload["extra"].get("data", {}).get("samples")} for _, payload in loaded]
+    return ActionFieldEnsemble([net for net, _ in loaded]), members

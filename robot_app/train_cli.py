@@ -55,7 +55,7 @@ def export_checkpoint(
     """Write a training checkpoint as a shipping one (fp16 weights, no optimizer state) and its model card."""
     from drivers.errors import PolicyError
     from policies.checkpoint import load_checkpoint, save_checkpoint
-    from policies.ensemble import ActionFieldEnsemble
+    from policies.ensemble import ensemble_of_checkpoints
     from policies.model_card import copy_training_figures, write_model_card
 
     loaded = [load_checkpoint(source) for source in sources]
@@ -63,15 +63,12 @@ def export_checkpoint(
     extra = {k: v for k, v in payload["extra"].items()}
     extra["exported_from"] = " + ".join(map(str, sources))
     if len(loaded) > 1:
-        if any(p.get("kind", "action_field") != "action_field" or p.get("members") for _, p in loaded):
-            raise typer.BadParameter("an ensemble is made of single action-field checkpoints", param_hint="--from")
         try:
-            net = ActionFieldEnsemble([member for member, _ in loaded])
+            net, members = ensemble_of_checkpoints(loaded)
         except PolicyError as exc:
             raise typer.BadParameter(str(exc), param_hint="--from") from None
         # The card's training section is the first member's; each member's own run is named here.
-        extra["ensemble_of"] = [{"from": str(s), "seed": p["extra"].get("train_config", {}).get("seed"),
-                                 "samples": p["extra"].get("data", {}).get("samples")} for s, (_, p) in zip(sources, loaded)]
+        extra["ensemble_of"] = [{"from": str(s), **m} for s, m in zip(sources, members)]
     save_checkpoint(dest, net, extra, half=True)
     try:
         figures = copy_training_figures(sources[0].parent, dest.with_name(dest.stem + "_training"))
