@@ -30,6 +30,8 @@ def train_cmd(
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
     data_fraction: Annotated[Optional[float], typer.Option(help="Train on the first share (0-1] of the store's scene seeds: points of a learning curve.")] = None,
     max_seeds: Annotated[Optional[int], typer.Option(help="Only the store's first N scene seeds (before --data-fraction; 0: all): a learning curve that a growing store does not move.")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Override [train] seed (weights, batches, augmentation): "
+                                                "another run of the same recipe, e.g. a member of an ensemble.")] = None,
 ) -> None:
     """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
     from policies.train import train
@@ -38,7 +40,7 @@ def train_cmd(
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "bf16": bf16, "label": label, "lambda_s": lambda_s, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction,
-                                     "max_seeds": max_seeds})
+                                     "max_seeds": max_seeds, "seed": seed})
     from robot_app.datagen import scene_target_bank, scene_targets
 
     last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from,

@@ -598,3 +598,22 @@ def test_bf16_autocast_keeps_fp32_weights_and_scores_a_batch_as_fp32_does(synthe
     losses = {flag: _epoch(trained[False], data, data.val_idx, replace(config, bf16=flag), None,
                            np.random.default_rng(0), StackConfig()) for flag in (False, True)}
     assert np.isfinite(losses[True]["total"]) and losses[True]["total"] == pytest.approx(losses[False]["total"], rel=0.03)
+
+
+def test_the_train_command_takes_another_seed_for_another_run_of_the_recipe(synthetic_store, tmp_path):
+    from typer.testing import CliRunner
+
+    from robot_app.cli import app
+
+    def run(seed: int) -> dict:
+        out = tmp_path / f"seed{seed}"
+        result = CliRunner().invoke(app, ["train", "--data", str(synthetic_store), "--out", str(out), "--epochs", "1",
+                                          "--batch-size", "4", "--threads", "1", "--seed", str(seed)])
+        assert result.exit_code == 0, result.output
+        net, payload = load_checkpoint(out / "last.pt")
+        assert payload["extra"]["train_config"]["seed"] == seed
+        return net.state_dict()
+
+    first, second = run(0), run(1)
+    # Another seed draws other initial weights and batches: another member for an ensemble, not a copy.
+    assert any(not torch.equal(first[k], second[k]) for k in first if first[k].is_floating_point())
