@@ -30,8 +30,8 @@ def train_cmd(
     resume: Annotated[bool, typer.Option(help="Continue from OUT/last.pt if it exists.")] = True,
     data_fraction: Annotated[Optional[float], typer.Option(help="Train on the first share (0-1] of the store's scene seeds: points of a learning curve.")] = None,
     max_seeds: Annotated[Optional[int], typer.Option(help="Only the store's first N scene seeds (before --data-fraction; 0: all): a learning curve that a growing store does not move.")] = None,
-    seed: Annotated[Optional[int], typer.Option(help="Override [train] seed (weights, batches, augmentation): "
-                                                "another run of the same recipe, e.g. a member of an ensemble.")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Override [train] seed (held-out scenes, first weights, batches, "
+                                                "augmentation): another run of the recipe, e.g. an ensemble member.")] = None,
 ) -> None:
     """Train the action-field network, or the spatial-action-map baseline (CPU, or CUDA when present)."""
     from policies.train import train
