@@ -62,7 +62,7 @@ def export_checkpoint(
 
     loaded = [load_checkpoint(source) for source in sources]
     net, payload = loaded[0]
-    extra = {k: v for k, v in payload["extra"].items()}
+    extra = dict(payload["extra"])
     extra["exported_from"] = " + ".join(map(str, sources))
     if len(loaded) > 1:
         try:
@@ -77,5 +77,5 @@ def export_checkpoint(
         card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir, figures)
     except FileNotFoundError as exc:
         raise typer.BadParameter(str(exc), param_hint="--eval") from None
-    members = f", the mean of {len(sources)} action fields" if len(sources) > 1 else ""
-    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}{members}) and {card}")
+    mean_of = f", the mean of {len(sources)} action fields" if len(sources) > 1 else ""
+    typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}{mean_of}) and {card}")
