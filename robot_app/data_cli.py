@@ -89,7 +89,9 @@ def data_expert(
     oracle_fraction: Annotated[float, typer.Option(help="Share of scenes rolled out by the oracle (every state labelled); the rest by the action field (last state labelled).")] = 0.3,
     candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).")] = 12,
     hard_fraction: HardFractionOpt = 0.7,
-    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint that rolls out and proposes; default: the shipped one.")] = None,
+    flat_fraction: Annotated[float, typer.Option(help="Share of scenes laid flat in a random pose (the rest of those not hard are easy crumples).")] = 0.0,
+    task: Annotated[str, typer.Option(help="smooth, or align: the alignment model and heuristic roll out and propose, the oracle keeps the pull best by IoU with the paper's target pose, rollouts run up to 35 steps.")] = "smooth",
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint that rolls out and proposes; default: the shipped one for the task.")] = None,
     workers: WorkersOpt = 1,
     ray_address: RayAddressOpt = None,
     vertices: VerticesOpt = 400,
@@ -103,7 +105,8 @@ def data_expert(
     cats = _categories(categories)
     per_source = max(candidates // 3, 1)  # a third from the network, a sixth from the heuristic, the rest uniform
     config = ExpertDataConfig(
-        categories=cats, hard_fraction=hard_fraction, oracle_fraction=oracle_fraction, vertices=vertices,
+        categories=cats, hard_fraction=hard_fraction, flat_fraction=flat_fraction, oracle_fraction=oracle_fraction,
+        vertices=vertices, task=task,
         candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
         checkpoint=str(checkpoint) if checkpoint else None, rank_by=rank_by,
     )

@@ -18,7 +18,15 @@ with their true coverage change at the states kept:
 Candidates at a labelled state (``OracleConfig``): the action field's top
 pulls, the heuristic's, and uniform random ones; each is stored with who
 proposed it, its change of the coverage the camera sees (the label a trial
-agrees with) and of the garment's projected area. A seed's states are
+agrees with), of the garment's projected area and of its IoU with the
+paper's target pose.
+
+For alignment (``task="align"``) the same, with the task's own policies: the
+alignment model rolls out and proposes, the alignment heuristic proposes,
+the oracle keeps the pull that gains the most IoU with the target, and a
+rollout runs up to 35 steps (an alignment trial decides at steps 0-35).
+``flat_fraction`` of its scenes start from the garment laid flat in a random
+pose, as the alignment store's do. A seed's states are
 committed together, and a seed's result depends only on the seed, so the
 store does not depend on how seeds were scheduled (one worker, several, or a
 Ray cluster) and a killed run resumes.
@@ -46,11 +54,11 @@ from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
 from policies.targets import iou, target_mask
-from robot_app.oracle import (OracleArm, OracleConfig, Outcome, Proposer, PullTrier, camera_d_range_px,
-                              in_view_coverage, policy_pixel_px)
+from robot_app.oracle import (MaskObjective, OracleArm, OracleConfig, Outcome, Proposer, PullTrier,
+                              camera_d_range_px, in_view_coverage, policy_pixel_px)
 from robot_app.seed_failures import SeedFailures, run_seed
 
-MAX_ROLLOUT_STEPS = 9  # a trial decides at steps 0-9
+MAX_ROLLOUT_STEPS = {"smooth": 9, "align": 35}  # a trial decides at steps 0-9 (smoothing), 0-35 (alignment)
 RANKINGS = ("in_view", "projected")
 
 
@@ -58,6 +66,7 @@ RANKINGS = ("in_view", "projected")
 class ExpertDataConfig:
     categories: tuple[str, ...] = ("long_sleeve",)  # the paper trains on long sleeves only
     hard_fraction: float = 0.7
+    flat_fraction: float = 0.0  # share of scenes laid flat in a random pose (the rest easy crumples)
     oracle_fraction: float = 0.3
     explore: float = 0.25  # share of the network's rollout steps taken by another of its top five
     candidates: OracleConfig = field(default_factory=lambda: OracleConfig(candidates=12, from_action_field=4,
@@ -71,13 +80,20 @@ class ExpertDataConfig:
     # scores), or "projected", the garment's projected area, which counts cloth slid out of view (stores made
     # before Dec 18). Every pull is labelled with both.
     rank_by: str = "in_view"
+    task: str = "smooth"  # or "align": the alignment policies roll out and propose, the oracle keeps by IoU
 
     def __post_init__(self) -> None:
         if self.rank_by not in RANKINGS:
             raise ConfigError(f"rank_by {self.rank_by!r} is not one of {', '.join(RANKINGS)}")
-        for name in ("hard_fraction", "oracle_fraction", "explore"):
+        if self.task not in MAX_ROLLOUT_STEPS:
+            raise ConfigError(f"task {self.task!r} is not one of {', '.join(MAX_ROLLOUT_STEPS)}")
+        if self.task == "align" and self.rank_by != "in_view":
+            raise ConfigError("rank_by is for smoothing; alignment's oracle keeps the pull that gains the most IoU")
+        for name in ("hard_fraction", "flat_fraction", "oracle_fraction", "explore"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} {getattr(self, name)} is not a share; give 0 to 1")
+        if self.hard_fraction + self.flat_fraction > 1.0:
+            raise ConfigError(f"hard ({self.hard_fraction}) and flat ({self.flat_fraction}) scenes are more than all")
         unknown = [c for c in self.categories if c not in CATEGORIES]
         if unknown:
             raise ConfigError(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)}")
@@ -86,7 +102,7 @@ class ExpertDataConfig:
 @dataclass(frozen=True)
 class SeedPlan:
     category: str
-    difficulty: str
+    difficulty: str  # hard, easy or flat
     rollout: str  # "oracle" or "action_field"
     steps: int  # actions before the last labelled state
 
@@ -95,9 +111,11 @@ def seed_plan(seed: int, config: ExpertDataConfig) -> SeedPlan:
     """What a seed's scene is and how it is rolled out, from the seed alone."""
     rng = np.random.default_rng([seed, 7])
     category = config.categories[int(rng.integers(len(config.categories)))]
-    difficulty = "hard" if rng.random() < config.hard_fraction else "easy"
+    draw = rng.random()
+    difficulty = ("hard" if draw < config.hard_fraction
+                  else "flat" if draw < config.hard_fraction + config.flat_fraction else "easy")
     rollout = "oracle" if rng.random() < config.oracle_fraction else "action_field"
-    return SeedPlan(category, difficulty, rollout, int(rng.integers(0, MAX_ROLLOUT_STEPS + 1)))
+    return SeedPlan(category, difficulty, rollout, int(rng.integers(0, MAX_ROLLOUT_STEPS[config.task] + 1)))
 
 
 class _Policies:
@@ -106,14 +124,27 @@ class _Policies:
     cache: dict = {}
 
     @classmethod
-    def get(cls, checkpoint: str | None):
-        if checkpoint not in cls.cache:
-            from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+    def get(cls, checkpoint: str | None, task: str = "smooth"):
+        if (checkpoint, task) not in cls.cache:
+            from policies.align_heuristic import AlignHeuristicPolicy
             from policies.heuristic import HeuristicPolicy
+            from policies.registry import make_policy
 
-            field_policy = ActionFieldPolicy.from_checkpoint(Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT)
-            cls.cache[checkpoint] = (field_policy, HeuristicPolicy())
-        return cls.cache[checkpoint]
+            # The task's own pass: the smoothing field mirror-averaged as in trials, the alignment one as
+            # its trials run it (policies/registry.py).
+            field_policy = make_policy("action_field", checkpoint=_rollout_weights(checkpoint, task), task=task)
+            heuristic = AlignHeuristicPolicy() if task == "align" else HeuristicPolicy()
+            cls.cache[checkpoint, task] = (field_policy, heuristic)
+        return cls.cache[checkpoint, task]
+
+
+def _rollout_weights(checkpoint: str | None, task: str) -> Path:
+    from policies.registry import task_checkpoint
+
+    weights = Path(checkpoint) if checkpoint else task_checkpoint("action_field", task)
+    if weights is None or not weights.exists():
+        raise ConfigError(f"no action-field checkpoint for {task} at {weights}; give one with --checkpoint")
+    return weights
 
 
 def _to_policy_pixels(action: PullAction, scale: float) -> tuple[float, float, float, float]:
@@ -128,7 +159,7 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
 
     plan = seed_plan(seed, config)
     spec = PolicyImageSpec(config.image_width, config.image_height)
-    field_policy, heuristic = _Policies.get(config.checkpoint)
+    field_policy, heuristic = _Policies.get(config.checkpoint, config.task)
     try:
         cell = make_sim_cell(plan.category, None, plan.difficulty, seed, config.vertices, config.random_appearance)
     except SimulationError:
@@ -136,13 +167,19 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
     camera = MockCamera(cell)
     arm = OracleArm(cell)
     mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
-    trier = PullTrier(cell, arm, mapper, config.candidates.press_force_n,
-                      in_view_coverage(cell, camera.ground_truth_mask))
+    view_coverage = in_view_coverage(cell, camera.ground_truth_mask)
+    trier = PullTrier(cell, arm, mapper, config.candidates.press_force_n, view_coverage)
     proposer = Proposer(config.candidates, field_policy, heuristic, camera_d_range_px(cell, spec))
     proposer.reseed(seed)
     rng = np.random.default_rng([seed, 13])
     scale = policy_pixel_px(cell, spec)
     target = target_mask(cell.outline, spec.intrinsics(camera.intrinsics), camera.T_base_camera)
+    if config.task == "align":
+        # The paper's pose in camera pixels, as an alignment trial gives it: the proposers aim at it and the
+        # oracle's tries are ranked by the true IoU with it.
+        camera_target = target_mask(cell.outline, camera.intrinsics, camera.T_base_camera)
+        proposer.set_target(camera_target)
+        trier.objective = MaskObjective(camera.ground_truth_mask, lambda m: iou(m, camera_target))
     records: list[SceneRecord] = []
     try:
         for step in range(plan.steps + 1):
@@ -154,12 +191,18 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
             outcomes: list[Outcome] = []
             if step == plan.steps or plan.rollout == "oracle":
                 outcomes = trier.try_all(proposer.proposals(frame, mask, decision))
-                records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, cell, spec, target, scale))
+                # The in-view coverage change; for alignment the tries' gains are IoU, so it is measured on the
+                # mask each try reached.
+                view_gains = ([o.gain for o in outcomes] if config.task == "smooth" else
+                              [view_coverage.measure(o.after_mask) - view_coverage.measure(mask) for o in outcomes])
+                records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, view_gains, cell, spec, target,
+                                       scale))
             if step == plan.steps:
                 break
             if plan.rollout == "oracle":
                 if not outcomes:
                     break
+                # o.gain is the trier's objective: in-view coverage, or IoU for alignment
                 best = max(outcomes, key=lambda o: o.gain if config.rank_by == "in_view" else o.coverage_delta)
                 cell.restore(best.after)
             elif not _network_step(decision.candidates, rng, config.explore, arm, mapper, config):
@@ -189,7 +232,7 @@ def _network_step(candidates: list[PullAction], rng: np.random.Generator, explor
 
 
 def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndarray, outcomes: list[Outcome],
-            cell, spec: PolicyImageSpec, target: np.ndarray, scale: float) -> SceneRecord:
+            view_gains: list[float], cell, spec: PolicyImageSpec, target: np.ndarray, scale: float) -> SceneRecord:
     small_mask = spec.resize_mask(mask)
     iou_now = iou(small_mask, target)
     # The alignment label, from the mask the trier's in-view objective drew after each pull.
@@ -201,7 +244,7 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
         samples={
             "action": np.array([_to_policy_pixels(o.action, scale) for o in outcomes], np.float32).reshape(-1, 4),
             "coverage_delta": np.array([o.coverage_delta for o in outcomes], np.float32),
-            "view_coverage_delta": np.array([o.gain for o in outcomes], np.float32),  # the trier's objective
+            "view_coverage_delta": np.array(view_gains, np.float32),
             "iou_delta": np.array(iou_delta, np.float32),
             "slid_m": np.array([o.result.distance_slid_m for o in outcomes], np.float32),
             "contact": np.array([o.result.contact_made for o in outcomes], bool),
@@ -211,14 +254,13 @@ def _record(seed: int, plan: SeedPlan, step: int, rgb: np.ndarray, mask: np.ndar
 
 
 def store_attrs(config: ExpertDataConfig) -> dict:
-    from policies.action_field import DEFAULT_CHECKPOINT
     from robot_app.datagen import cell_store_attrs
 
     generation = asdict(config)
     generation["categories"] = list(config.categories)
     generation["kind"] = "expert"
     # The rollouts depend on the network's weights, not on where its file lies.
-    weights = Path(config.checkpoint) if config.checkpoint else DEFAULT_CHECKPOINT
+    weights = _rollout_weights(config.checkpoint, config.task)
     generation["checkpoint_sha256"] = hashlib.sha256(weights.read_bytes()).hexdigest()[:16]
     generation.pop("checkpoint")
     return {**cell_store_attrs(generation), "rollouts": list(ROLLOUTS)}

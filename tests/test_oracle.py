@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from calibration.table_mapping import TableMapper
 from drivers.errors import ConfigError
 from mock_hardware.drivers import MockArm, MockCamera
-from policies.store import PROPOSERS, ROLLOUTS, DataStore
+from policies.store import DIFFICULTY_CODES, PROPOSERS, ROLLOUTS, DataStore
 from robot_app.cli import app
 from robot_app.expert_data import ExpertDataConfig, generate_expert, seed_plan
 from robot_app.oracle import OracleConfig, OracleRequest
@@ -202,3 +202,53 @@ def test_an_expert_store_made_before_the_oracle_could_nudge_resumes_and_a_nudgin
     old["generation"]["candidates"]["candidates"] = 8
     with pytest.raises(ConfigError, match=r"generation\.candidates\.candidates=8, not 12"):
         check_same_generation(Path("old"), old, today)
+
+
+def test_alignment_expert_seeds_roll_out_as_an_alignment_trial_decides_and_may_start_flat():
+    config = ExpertDataConfig(task="align", hard_fraction=0.3, flat_fraction=0.35)
+    plans = [seed_plan(s, config) for s in range(300)]
+    assert max(p.steps for p in plans) == 35  # an alignment trial decides at steps 0-35
+    assert {p.difficulty for p in plans} == {"hard", "easy", "flat"}
+    # A smoothing seed's plan is what it was when the shipped store was made (a resumed store depends on it).
+    store = DataStore.open(Path(__file__).parents[1] / "data" / "long_sleeve_expert")
+    made = store.attrs["generation"]
+    smoothing = ExpertDataConfig(hard_fraction=made["hard_fraction"], oracle_fraction=made["oracle_fraction"])
+    scenes = store.read_scenes()
+    for row in np.flatnonzero(scenes["rollout"] == ROLLOUTS.index("action_field"))[:40]:
+        plan = seed_plan(int(scenes["seed"][row]), smoothing)
+        assert (plan.rollout, plan.steps, plan.difficulty) == \
+            ("action_field", int(scenes["step"][row]), DIFFICULTY_CODES[int(scenes["difficulty"][row])])
+    with pytest.raises(ConfigError, match="more than all"):
+        ExpertDataConfig(hard_fraction=0.7, flat_fraction=0.4)
+    with pytest.raises(ConfigError, match="task"):
+        ExpertDataConfig(task="fold")
+    with pytest.raises(ConfigError, match="IoU"):
+        ExpertDataConfig(task="align", rank_by="projected")
+
+
+@pytest.mark.slow
+def test_alignment_expert_data_follows_the_best_iou_pull_and_labels_coverage_too(tmp_path):
+    from policies.inference import file_digest
+    from policies.registry import task_checkpoint
+
+    config = ExpertDataConfig(task="align", candidates=replace(SMALL, from_action_field=1), oracle_fraction=0.5,
+                              hard_fraction=0.0, flat_fraction=1.0)
+    oracle_seed = _seed_with(config, "oracle", 1)
+    store = generate_expert(tmp_path / "align", [oracle_seed], config)
+    scenes, samples = store.read_scenes(), store.read_samples()
+    generation = store.attrs["generation"]
+    assert generation["task"] == "align"
+    assert generation["checkpoint_sha256"] == file_digest(task_checkpoint("action_field", "align"))
+    assert scenes["step"].tolist() == [0, 1]
+    assert scenes["difficulty"].tolist() == [DIFFICULTY_CODES.index("flat")] * 2
+    # The oracle kept the pull that gained the most IoU with the target: the next state's IoU is the first
+    # state's plus (about: the store measures at the policy's resolution, the oracle at the camera's) the best.
+    first = samples["scene"] == 0
+    assert scenes["iou"][1] - scenes["iou"][0] == pytest.approx(samples["iou_delta"][first].max(), abs=0.02)
+    assert (scenes["target"][0] == scenes["target"][1]).all() and scenes["target"][0].any()
+    # Every pull also carries its in-view coverage change, measured on the mask it reached, not its IoU change.
+    assert np.isfinite(samples["view_coverage_delta"]).all()
+    assert np.abs(samples["view_coverage_delta"] - samples["coverage_delta"]).max() < 0.2
+    assert PROPOSERS.index("action_field") in samples["proposer"]
+    with pytest.raises(ConfigError, match="task='align', not 'smooth'"):
+        generate_expert(tmp_path / "align", [oracle_seed], replace(config, task="smooth"))
