@@ -19,17 +19,17 @@ Candidates at a labelled state (``OracleConfig``): the action field's top
 pulls, the heuristic's, and uniform random ones; each is stored with who
 proposed it, its change of the coverage the camera sees (the label a trial
 agrees with), of the garment's projected area and of its IoU with the
-paper's target pose.
+paper's target pose. A seed's states are committed together, and a seed's
+result depends only on the seed, so the store does not depend on how seeds
+were scheduled (one worker, several, or a Ray cluster) and a killed run
+resumes.
 
 For alignment (``task="align"``) the same, with the task's own policies: the
 alignment model rolls out and proposes, the alignment heuristic proposes,
 the oracle keeps the pull that gains the most IoU with the target, and a
 rollout runs up to 35 steps (an alignment trial decides at steps 0-35).
 ``flat_fraction`` of its scenes start from the garment laid flat in a random
-pose, as the alignment store's do. A seed's states are
-committed together, and a seed's result depends only on the seed, so the
-store does not depend on how seeds were scheduled (one worker, several, or a
-Ray cluster) and a killed run resumes.
+pose, as the alignment store's do.
 """
 
 from __future__ import annotations
