@@ -299,6 +299,7 @@ def label_summary(store: DataStore, first_scenes: int | None = None, label: str 
         "scenes": int(n),
         "pulls": int(len(values)),
         "hard_scenes": int(np.sum(difficulty == DIFFICULTY_CODES.index("hard"))),
+        "flat_scenes": int(np.sum(difficulty == DIFFICULTY_CODES.index("flat"))),
         "mean": float(values.mean()) if len(values) else float("nan"),
         "sd": float(values.std()) if len(values) else float("nan"),
         "share_gain": float(np.mean(values > 0.005)) if len(values) else float("nan"),

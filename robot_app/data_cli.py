@@ -129,9 +129,11 @@ def data_summary(
 
     opened = DataStore.open(store)
     s = label_summary(opened, first_scenes)
-    typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard), {s['pulls']} labelled pulls")
+    flat = f", {s['flat_scenes']} flat" if s["flat_scenes"] else ""
+    typer.echo(f"{store}: {s['scenes']} scenes ({s['hard_scenes']} hard{flat}), {s['pulls']} labelled pulls")
     for name, g in (("projected coverage gain", s),
-                    ("in-view coverage gain", label_summary(opened, first_scenes, "view_coverage_delta"))):
+                    ("in-view coverage gain", label_summary(opened, first_scenes, "view_coverage_delta")),
+                    ("IoU gain with the paper's target", label_summary(opened, first_scenes, "iou_delta"))):
         if g["pulls"] and not np.isnan(g["mean"]):  # stores made before Dec 18 have no in-view label
             typer.echo(f"{name}: mean {g['mean']:+.4f}, sd {g['sd']:.4f}; {g['share_gain']:.0%} gain over 0.005, "
                        f"{g['share_loss']:.0%} lose over 0.005")

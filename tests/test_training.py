@@ -527,6 +527,8 @@ def test_data_summary_counts_the_first_scenes_and_their_gains(synthetic_store):
     result = CliRunner().invoke(app, ["data", "summary", str(synthetic_store)])
     assert result.exit_code == 0 and "6 scenes (6 hard), 60 labelled pulls" in result.stdout
     assert "in-view" not in result.stdout  # these scenes carry no in-view label
+    ious = store.read_samples()["iou_delta"]
+    assert f"IoU gain with the paper's target: mean {ious.mean():+.4f}, sd {ious.std():.4f}" in result.stdout
     assert "touches the image border: 0%" in result.stdout
     scene = _scene(0, 10, np.random.default_rng(3))
     scene.samples["view_coverage_delta"] = scene.samples["coverage_delta"] - 0.01
