@@ -24,7 +24,7 @@ from policies.store import PROPOSERS, ROLLOUTS, DataStore
 STEP_BANDS = ((0, 0), (1, 3), (4, 9))
 
 
-def _mean_se(values: np.ndarray) -> str:
+def mean_se(values: np.ndarray) -> str:
     return f"{values.mean():+.4f} ± {values.std(ddof=1) / np.sqrt(len(values)):.4f}"
 
 
@@ -63,7 +63,7 @@ def report(store_path: Path, label: str) -> list[str]:
         sel = (steps >= lo) & (steps <= hi)
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
-            lines.append(f"| {sel.sum()} | {lo}-{hi} | {_mean_se(a)} | {_mean_se(h)} | {_mean_se(a - h)} | {_mean_se(best[sel])} |")
+            lines.append(f"| {sel.sum()} | {lo}-{hi} | {mean_se(a)} | {mean_se(h)} | {mean_se(a - h)} | {mean_se(best[sel])} |")
     # The network's own rollouts reach its trial states, but without the trial's repeat rule (a pull that
     # gained too little is not tried again where it was): there its first pick may be one a trial would skip.
     lines += ["", "| states | reached by | action field's pick | heuristic's pick | paired difference |",
@@ -72,11 +72,11 @@ def report(store_path: Path, label: str) -> list[str]:
         sel = rollouts == code
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
-            lines.append(f"| {sel.sum()} | {'a fresh crumple' if name == 'none' else name + ' rollout'} | {_mean_se(a)} | "
-                         f"{_mean_se(h)} | {_mean_se(a - h)} |")
+            lines.append(f"| {sel.sum()} | {'a fresh crumple' if name == 'none' else name + ' rollout'} | {mean_se(a)} | "
+                         f"{mean_se(h)} | {mean_se(a - h)} |")
     lines += ["", "Mean gain by rank among a policy's own pulls (1 = the one it executes):"]
     for proposer, ranks in by_rank.items():
-        lines.append(f"  {PROPOSERS[proposer]:<13} " + "  ".join(f"{k + 1}: {_mean_se(np.asarray(r))}" for k, r in enumerate(ranks) if len(r) > 1))
+        lines.append(f"  {PROPOSERS[proposer]:<13} " + "  ".join(f"{k + 1}: {mean_se(np.asarray(r))}" for k, r in enumerate(ranks) if len(r) > 1))
     lines.append(f"  the state's best of all its pulls {np.mean(best):+.4f}, the uniform pulls' mean {np.nanmean(uniform_mean):+.4f}")
     return lines
 

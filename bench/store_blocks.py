@@ -15,11 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.proposer_picks import mean_se
 from policies.store import DIFFICULTY_CODES, PROPOSERS, ROLLOUTS, DataStore
-
-
-def _mean_se(values: np.ndarray) -> str:
-    return f"{values.mean():+.4f} ± {values.std(ddof=1) / np.sqrt(len(values)):.4f}"
 
 
 def block_rows(scenes: dict, samples: dict, states: np.ndarray, label: str) -> list[str]:
@@ -31,9 +28,9 @@ def block_rows(scenes: dict, samples: dict, states: np.ndarray, label: str) -> l
     rows = [f"{len(states)}", f"{len(np.unique(scenes['seed'][states]))}", f"{pulls.sum()}",
             f"{np.mean(steps):.2f}", " / ".join(f"{np.mean(scenes['rollout'][states] == k):.2f}" for k in range(len(ROLLOUTS))),
             " / ".join(f"{np.mean(scenes['difficulty'][states] == k):.2f}" for k in range(len(DIFFICULTY_CODES))),
-            f"{scenes['coverage'][states].mean():.3f}", _mean_se(gain[pulls]), f"{np.mean(gain[pulls] > 0.01):.3f}",
-            _mean_se(best)]
-    rows += [_mean_se(gain[pulls & (samples["proposer"] == k)]) if (pulls & (samples["proposer"] == k)).sum() > 1 else "—"
+            f"{scenes['coverage'][states].mean():.3f}", mean_se(gain[pulls]), f"{np.mean(gain[pulls] > 0.01):.3f}",
+            mean_se(best)]
+    rows += [mean_se(gain[pulls & (samples["proposer"] == k)]) if (pulls & (samples["proposer"] == k)).sum() > 1 else "—"
              for k in range(len(PROPOSERS))]
     return rows
 

@@ -193,8 +193,11 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
                 outcomes = trier.try_all(proposer.proposals(frame, mask, decision))
                 # The in-view coverage change; for alignment the tries' gains are IoU, so it is measured on the
                 # mask each try reached.
-                view_gains = ([o.gain for o in outcomes] if config.task == "smooth" else
-                              [view_coverage.measure(o.after_mask) - view_coverage.measure(mask) for o in outcomes])
+                if config.task == "smooth":
+                    view_gains = [o.gain for o in outcomes]
+                else:
+                    view_before = view_coverage.measure(mask)
+                    view_gains = [view_coverage.measure(o.after_mask) - view_before for o in outcomes]
                 records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, view_gains, cell, spec, target,
                                        scale))
             if step == plan.steps:
