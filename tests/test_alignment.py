@@ -334,3 +334,57 @@ def test_the_ablation_reuses_a_whole_evaluation_whose_model_is_gone_and_only_tha
     (folder / "config.json").write_text(json.dumps({**settings, "max_actions": 10}))
     assert finished_rows(folder, config) is None  # made with another action budget
     assert finished_rows(tmp_path / "missing", config) is None
+
+
+class _Stage:
+    """A stage of the staged policy that records the decisions it was asked for."""
+
+    def __init__(self, name: str) -> None:
+        self.name, self.backend, self.calls, self.target = name, "torch", 0, None
+
+    def set_target(self, target_mask) -> None:
+        self.target = target_mask
+
+    def act(self, frame, mask, k: int = 5):
+        self.calls += 1
+        return self.name
+
+
+def test_the_staged_policy_smooths_until_the_garment_stops_spreading_then_aligns_and_restarts_each_trial():
+    from policies.staged import SmoothThenAlignPolicy
+
+    smoother, aligner = _Stage("smooth"), _Stage("align")
+    policy = SmoothThenAlignPolicy(smoother, aligner, StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=2))
+    target = np.zeros((480, 640), bool)
+    target[:200, :120] = True  # 24,000 pixels: the flat garment
+    policy.set_target(target)
+    assert aligner.target is target
+
+    def mask_of(area: int) -> np.ndarray:
+        mask = np.zeros_like(target)
+        mask.ravel()[:area] = True
+        return mask
+
+    # Coverage 0.5, 0.6, 0.7, then no gain above 0.01 for two actions: the smoothing field makes those four
+    # pulls and the fifth, whose state shows the plateau, is the alignment field's.
+    chosen = [policy.act(_frame(), mask_of(a)) for a in (12000, 14400, 16800, 16900, 16950, 17000, 12000)]
+    assert chosen == ["smooth"] * 4 + ["align"] * 3
+    assert policy.stage == "align"  # a crumple after the handover does not bring the smoothing back
+
+    policy.set_target(target)  # the next trial starts with the smoothing stage
+    assert policy.act(_frame(), mask_of(12000)) == "smooth" and policy.stage == "smooth"
+    full = SmoothThenAlignPolicy(_Stage("smooth"), _Stage("align"))
+    full.set_target(target)
+    assert full.act(_frame(), mask_of(23900)) == "align"  # flat already (coverage 0.996 >= 0.98)
+    with pytest.raises(PolicyError, match="empty"):
+        full.set_target(np.zeros_like(target))
+
+
+def test_the_staged_policy_aligns_only_and_loads_the_shipped_smoothing_and_alignment_models():
+    from policies.registry import make_policy
+
+    with pytest.raises(ConfigError, match="--task align"):
+        make_policy("action_field_staged")
+    policy = make_policy("action_field_staged", task="align")
+    assert policy.smoother.name == "action_field" and policy.smoother.mirror_average
+    assert policy.aligner.mirror_average is False and not policy.aligner.conditioned  # the paper's pose
