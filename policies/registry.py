@@ -34,8 +34,6 @@ POLICY_KINDS: tuple[PolicyKind, ...] = (
     PolicyKind("spatial_action_map", "spatial_action_map", "the baseline: a stack of rotated and scaled copies"),
     PolicyKind("heuristic", None, "pull the outline outwards where it is most drawn in"),
     PolicyKind("random", None, "a random garment pixel, direction and length"),
-    PolicyKind("action_field_staged", "action_field", "alignment only: the smoothing field until the garment stops "
-               "spreading, then the alignment field"),
     PolicyKind("oracle", "action_field", "best of 16 pulls tried on the simulator (simulated cell only)",
                simulated_only=True),
     PolicyKind("oracle_expected", "action_field", "the oracle's 16 pulls ranked by the mean gain of 3 nudged copies "
@@ -156,8 +154,6 @@ def make_policy(name: str, seed: int = 0, checkpoint: Path | None = None, backen
                           f"({task})")
     if check_task(task) == "align":
         return _alignment_policy(name, seed, checkpoint, backend)
-    if name == "action_field_staged":
-        raise ConfigError("action_field_staged aligns (--task align); to smooth, use action_field")
     weights = Path(checkpoint) if checkpoint else kind.default_checkpoint
     if name == "heuristic":
         from policies.heuristic import HeuristicPolicy
@@ -190,12 +186,6 @@ def _alignment_policy(name: str, seed: int, checkpoint: Path | None, backend: st
         from policies.align_heuristic import AlignRandomPolicy
 
         return AlignRandomPolicy(seed)
-    if name == "action_field_staged":
-        from policies.staged import SmoothThenAlignPolicy
-
-        # --checkpoint names the alignment stage's model; the smoothing stage is the shipped smoothing field.
-        return SmoothThenAlignPolicy(make_policy("action_field", seed, backend=backend),
-                                     _alignment_policy("action_field", seed, checkpoint, backend))
     weights = Path(checkpoint) if checkpoint else task_checkpoint(name, "align")
     if not weights.exists():
         raise ConfigError(f"no alignment checkpoint for {name} at {weights}; train one (docs/alignment.md) "

@@ -20,7 +20,7 @@ def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
 
 def eval_cmd(
     out: Annotated[Path, typer.Option(help="Results folder; rerun with the same folder to resume.")] = Path("runs/eval"),
-    policies: Annotated[str, typer.Option(help="Comma-separated: action_field (mirror-averaged), action_field_single (one image), spatial_action_map, heuristic, random, action_field_staged (--task align: the smoothing field, then the alignment field), oracle (best of 16 tried pulls; ~12 s a step), oracle_expected (the oracle's pulls ranked by 3 nudged copies each; ~4x the oracle's time).")] = "action_field,heuristic,random",
+    policies: Annotated[str, typer.Option(help="Comma-separated: action_field (mirror-averaged), action_field_single (one image), spatial_action_map, heuristic, random, oracle (best of 16 tried pulls; ~12 s a step), oracle_expected (the oracle's pulls ranked by 3 nudged copies each; ~4x the oracle's time).")] = "action_field,heuristic,random",
     categories: Annotated[Optional[str], typer.Option(
         help="Comma-separated garment categories (default long_sleeve,tshirt; none when --garment-file is given).")] = None,
     garment_file: Annotated[Optional[list[Path]], typer.Option(

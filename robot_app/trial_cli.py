@@ -45,7 +45,7 @@ def run_trial(
     garment: GarmentOpt = "tshirt",
     garment_file: GarmentFileOpt = None,
     cell: Annotated[str, typer.Option(help="'sim' (MuJoCo, default), 'real' (./cell.toml), or a cell config TOML naming camera, arm, calibration and background.")] = "sim",
-    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, action_field_staged (--task align: the smoothing field until the garment stops spreading, then the alignment field), oracle (simulated cell only: best of 16 tried pulls), or oracle_expected (the oracle's pulls ranked by 3 nudged copies each).")] = "auto",
+    policy: Annotated[str, typer.Option(help="auto (the shipped action field, else the heuristic), action_field (mirror-averaged), action_field_single, spatial_action_map, heuristic, random, oracle (simulated cell only: best of 16 tried pulls), or oracle_expected (the oracle's pulls ranked by 3 nudged copies each).")] = "auto",
     checkpoint: Annotated[Optional[Path], typer.Option(help="Checkpoint of the learned policy.")] = None,
     arm: Annotated[str, typer.Option(help="Simulated cell: 'sim' (the cell's tip) or 'ur-sim' (the UR driver via the RTDE stand-in).")] = "sim",
     difficulty: DifficultyOpt = "hard",
