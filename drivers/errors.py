@@ -39,8 +39,13 @@ class ForceLimitError(SafetyError):
     """
 
 
-class TrialInterrupted(RobotAppError):
-    """SIGTERM (timeout, systemd, docker stop) asked the trial to stop; raised from the signal handler."""
+class TrialInterrupted(BaseException):
+    """SIGTERM (timeout, systemd, docker stop) asked the trial to stop; raised from the signal handler.
+
+    A BaseException, as KeyboardInterrupt is, not a RobotAppError: the handler raises it wherever the trial
+    is, and library code that catches ``Exception`` (rerun's logging calls turn any into a warning) would
+    otherwise swallow it and the trial would run on after the stop was asked.
+    """
 
 
 class CalibrationError(RobotAppError):

@@ -15,12 +15,13 @@ import torch
 
 from calibration.calibration_file import CellCalibration
 from calibration.plane import TablePlane
-from drivers.errors import CalibrationError, ConfigError, PolicyError, SafetyError
+from drivers.errors import CalibrationError, ConfigError, PolicyError, SafetyError, TrialInterrupted
 from drivers.types import CameraIntrinsics
 from policies.checkpoint import load_checkpoint
 from policies.heuristic import HeuristicPolicy
 from robot_app.cell_config import RealCellConfig
 from robot_app.trial_cli import resolve_press_force
+from robot_app.trial_safety import sigterm_raises
 from robot_app.sim_setup import make_sim_cell
 from robot_app.trial_setup import SimTrialSetup, runner_on_cell
 from trials.record import read_record
@@ -104,6 +105,18 @@ def test_the_cli_injects_each_fault_and_reports_it_with_its_exit_code(tmp_path, 
 def test_calibrate_verify_on_a_folder_says_so(tmp_path):
     result = run_cli("calibrate", "verify", "--calibration", str(tmp_path))
     assert result.returncode == 2 and "is a folder" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_sigterm_that_lands_inside_library_code_catching_exception_still_stops_the_trial():
+    # rerun's logging calls catch Exception and warn; SIGTERM arriving there must still reach the runner.
+    swallowed = False
+    with pytest.raises(TrialInterrupted, match="SIGTERM"), sigterm_raises():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler runs here, in the main thread
+        except Exception:
+            swallowed = True
+    assert not swallowed
 
 
 def test_sigterm_ends_a_trial_in_its_safe_state_with_the_record_closed(tmp_path):
