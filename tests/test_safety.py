@@ -21,8 +21,8 @@ from policies.checkpoint import load_checkpoint
 from policies.heuristic import HeuristicPolicy
 from robot_app.cell_config import RealCellConfig
 from robot_app.trial_cli import resolve_press_force
-from robot_app.trial_safety import sigterm_raises
 from robot_app.sim_setup import make_sim_cell
+from robot_app.trial_safety import sigterm_raises
 from robot_app.trial_setup import SimTrialSetup, runner_on_cell
 from trials.record import read_record
 from trials.runner import TrialConfig
