@@ -42,6 +42,18 @@ def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 in hardware (AMX or AVX-512 BF16). Without either, torch emulates
+    bf16 and a training step runs some twenty times slower than in fp32 (a 2-core AVX2 EPYC)."""
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
+BF16_EMULATED_WARNING = ("warning: bf16 autocast asked for, but this CPU has no bf16 matrix units (AMX or "
+                         "AVX-512 BF16): torch emulates bf16 and training runs about 20x slower than in fp32; "
+                         "stop it and train with --fp32")
+
+
 def _autocast(config: TrainConfig, device: torch.device) -> torch.autocast:
     """bf16 autocast of the forward pass where the config asks for it and the network runs on the CPU."""
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16 and device.type == "cpu")
@@ -129,6 +141,8 @@ def train(
     if init_from is not None and backbone_weights is not None:
         raise ConfigError("give either --init-from (a whole network) or --backbone-weights (its encoder), not both")
     epoch_lr(config, 0)  # refuses an unknown schedule before any work
+    if config.bf16 and _device().type == "cpu" and not cpu_has_native_bf16():
+        progress(BF16_EMULATED_WARNING)
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     store_paths = [Path(store_path)] if isinstance(store_path, (str, Path)) else [Path(p) for p in store_path]

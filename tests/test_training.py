@@ -602,6 +602,29 @@ def test_bf16_autocast_keeps_fp32_weights_and_scores_a_batch_as_fp32_does(synthe
     assert np.isfinite(losses[True]["total"]) and losses[True]["total"] == pytest.approx(losses[False]["total"], rel=0.03)
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_on_a_cpu_without_bf16_units_warns_before_training_that_fp32_is_faster(synthetic_store, tmp_path,
+                                                                                     monkeypatch, native):
+    import policies.train as training
+
+    class FirstMessage(Exception):
+        pass
+
+    def stop_at_first(message: str) -> None:
+        raise FirstMessage(message)
+
+    monkeypatch.setattr(training, "cpu_has_native_bf16", lambda: native)
+    first = {}
+    for bf16 in (True, False):
+        with pytest.raises(FirstMessage) as message:
+            train(synthetic_store, tmp_path / str(bf16), TrainConfig(epochs=1, threads=1, bf16=bf16),
+                  progress=stop_at_first)
+        first[bf16] = str(message.value)
+    assert (first[True] == training.BF16_EMULATED_WARNING) is (not native)
+    assert "--fp32" in training.BF16_EMULATED_WARNING
+    assert first[False] != training.BF16_EMULATED_WARNING
+
+
 def test_the_train_command_takes_another_seed_for_another_run_of_the_recipe(synthetic_store, tmp_path):
     from typer.testing import CliRunner
 
