@@ -44,13 +44,14 @@ def _device() -> torch.device:
 
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU multiplies bf16 in hardware (AMX or AVX-512 BF16). Without either, torch emulates
-    bf16 and a training step runs some twenty times slower than in fp32 (a 2-core AVX2 EPYC)."""
+    bf16 and a training step runs about ten times slower than in fp32 (a 2-core AVX2 EPYC,
+    `bench/train_precision.py`)."""
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 
 
 BF16_EMULATED_WARNING = ("warning: bf16 autocast asked for, but this CPU has no bf16 matrix units (AMX or "
-                         "AVX-512 BF16): torch emulates bf16 and training runs about 20x slower than in fp32; "
+                         "AVX-512 BF16): torch emulates bf16 and a training step runs about 10x slower than in fp32; "
                          "stop it and train with --fp32")
 
 
