@@ -45,7 +45,8 @@ def _device() -> torch.device:
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU multiplies bf16 in hardware (AMX or AVX-512 BF16). Without either, torch emulates
     bf16 and a training step runs about ten times slower than in fp32 (a 2-core AVX2 EPYC,
-    `bench/train_precision.py`)."""
+    `bench/train_precision.py`). Asked of torch, which runs the training, not of OpenVINO as
+    ``policies.inference.cpu_has_bf16`` is: training must not need the inference runtime installed."""
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 
