@@ -20,6 +20,8 @@ def train_cmd(
                                                  help="Override [train] bf16: the forward pass under bf16 autocast on the CPU.")] = None,
     label: Annotated[Optional[str], typer.Option(help="view_coverage_delta or coverage_delta (smoothing: the coverage the camera sees, or the projected area) or iou_delta (alignment).")] = None,
     lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
+    lambda_rank: Annotated[Optional[float], typer.Option(
+        min=0.0, help="Override [loss] lambda_rank: the listwise ranking term's weight over each state's pulls (0: off).")] = None,
     model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
     rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",
                                                       help="Override [train] rotations (random turns of the scene).")] = None,
@@ -38,7 +40,8 @@ def train_cmd(
     from policies.train_config import load_train_config
 
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
-                                     "bf16": bf16, "label": label, "lambda_s": lambda_s, "model": model,
+                                     "bf16": bf16, "label": label, "lambda_s": lambda_s,
+                                     "lambda_rank": lambda_rank, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction,
                                      "max_seeds": max_seeds, "seed": seed})
     from robot_app.datagen import scene_target_bank, scene_targets

@@ -642,3 +642,26 @@ def test_the_train_command_takes_another_seed_for_another_run_of_the_recipe(synt
     first, second = run(0), run(1)
     # Another seed draws other initial weights and batches: another member for an ensemble, not a copy.
     assert any(not torch.equal(first[k], second[k]) for k in first if first[k].is_floating_point())
+
+
+def test_the_train_command_sets_the_ranking_weight_and_refuses_a_negative_one(synthetic_store, tmp_path):
+    import csv
+
+    from typer.testing import CliRunner
+
+    from robot_app.cli import app
+
+    out = tmp_path / "rank"
+    args = ["train", "--data", str(synthetic_store), "--out", str(out), "--epochs", "1", "--batch-size", "4",
+            "--threads", "1"]
+    result = CliRunner().invoke(app, args + ["--lambda-rank", "0.25"])
+    assert result.exit_code == 0, result.output
+    _, payload = load_checkpoint(out / "last.pt")
+    assert payload["extra"]["train_config"]["loss"]["lambda_rank"] == 0.25
+    with open(out / "loss_curves.csv") as f:
+        assert "train_L_rank" in next(csv.DictReader(f))  # the term was in the loss, not just in the config
+
+    refused = CliRunner().invoke(app, args[:4] + [str(tmp_path / "negative")] + args[5:] + ["--lambda-rank", "-1"])
+    assert refused.exit_code != 0
+    assert "lambda-rank" in refused.output
+    assert not (tmp_path / "negative").exists()
