@@ -128,31 +128,40 @@ def eval_cmd(
 
 
 def compare_cmd(
-    a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/oracle:action_field")],
-    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/smoothing:heuristic")],
+    a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/oracle:action_field; several, "
+                                          "comma-separated (runs of one recipe): each scene's mean over them")],
+    b: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/smoothing:heuristic; "
+                                          "several, comma-separated, as for A")],
 ) -> None:
     """Paired final coverage (final IoU for alignment folders) of two policies over the scenes both ran."""
     import json
 
     from policies.store import recorded_physics_version
     from robot_app.evaluation import read_results
-    from robot_app.eval_summary import paired_final_coverage
+    from robot_app.eval_summary import mean_over_runs, paired_final_coverage
 
+    runs = []  # (side, spec, rows, policy, physics version, task)
+    for side, specs in ((0, a), (1, b)):
+        for spec in specs.split(","):
+            folder, _, policy = spec.strip().rpartition(":")
+            if not folder or not policy:
+                raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
+            config = Path(folder) / "config.json"
+            settings = json.loads(config.read_text()) if config.exists() else {}
+            runs.append((side, spec, read_results(Path(folder)), policy, recorded_physics_version(settings),
+                         settings.get("task", "smooth")))
+    first = runs[0]
+    for run in runs[1:]:
+        if run[4] != first[4]:
+            raise ConfigError(f"{first[1]} and {run[1]} ran on different physics (physics_version {first[4]} and "
+                              f"{run[4]}): their scenes differ")
+        if run[5] != first[5]:
+            raise ConfigError(f"{first[1]} is a {first[5]} folder and {run[1]} a {run[5]} one: compare folders of one task")
+    metric = "ious" if first[5] == "align" else "coverages"
     sides = []
-    for spec in (a, b):
-        folder, _, policy = spec.rpartition(":")
-        if not folder or not policy:
-            raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
-        config = Path(folder) / "config.json"
-        settings = json.loads(config.read_text()) if config.exists() else {}
-        sides.append((read_results(Path(folder)), policy, recorded_physics_version(settings),
-                      settings.get("task", "smooth")))
-    if sides[0][2] != sides[1][2]:
-        raise ConfigError(f"{a} and {b} ran on different physics (physics_version {sides[0][2]} and "
-                          f"{sides[1][2]}): their scenes differ")
-    if sides[0][3] != sides[1][3]:
-        raise ConfigError(f"{a} is a {sides[0][3]} folder and {b} a {sides[1][3]} one: compare folders of one task")
-    metric = "ious" if sides[0][3] == "align" else "coverages"
+    for side in (0, 1):
+        of_side = [(rows, policy) for s, _, rows, policy, _, _ in runs if s == side]
+        sides.append(of_side[0] if len(of_side) == 1 else (mean_over_runs(of_side, metric), "mean"))
     rows = paired_final_coverage(sides[0][0], sides[0][1], sides[1][0], sides[1][1], metric)
     if not rows:
         raise ConfigError(f"{a} and {b} share no finished scene")

@@ -259,6 +259,19 @@ class PairedDifference:
     se: float
 
 
+def mean_over_runs(runs: list[tuple[list[dict], str]], metric: str = "coverages") -> list[dict]:
+    """One row per scene that every run finished, its final ``metric`` the runs' mean (policy ``"mean"``).
+
+    Several training runs of one recipe end apart by more than their recipes do; judged by scene as the
+    mean of its runs, a recipe is compared without the draw of one run.
+    """
+    finals = [{(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
+               for r in rows if r["policy"] == policy and metric in r} for rows, policy in runs]
+    shared = sorted(set.intersection(*(set(f) for f in finals)))
+    return [{"policy": "mean", "category": c, "difficulty": d, "seed": s,
+             metric: [float(np.mean([f[(c, d, s)] for f in finals]))]} for c, d, s in shared]
+
+
 def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict], policy_b: str,
                           metric: str = "coverages") -> list[PairedDifference]:
     """Final coverage (``metric="ious"``: final IoU) of two policies over the scenes both finished,

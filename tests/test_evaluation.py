@@ -412,3 +412,33 @@ def test_a_trial_that_fails_unexpectedly_is_reported_the_rest_run_and_the_same_c
     (cell,) = json.loads((tmp_path / "results.json").read_text())
     assert (cell["n"], cell["errors"]) == (2, 0)
     assert sum("coverages" in r for r in read_results(tmp_path)) == 2
+
+
+def test_compare_judges_several_runs_of_a_recipe_by_each_scenes_mean_over_them(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from robot_app.cli import app
+
+    def folder(name: str, policy: str, finals: dict[int, float], physics: int = 3) -> str:
+        path = tmp_path / name
+        path.mkdir()
+        (path / "config.json").write_text(json.dumps({"physics_version": physics, "task": "smooth"}))
+        (path / "results.jsonl").write_text("".join(
+            json.dumps({"policy": policy, "category": "tshirt", "difficulty": "hard", "seed": s,
+                        "coverages": [0.4, f]}) + "\n" for s, f in finals.items()))
+        return f"{path}:{policy}"
+
+    run0 = folder("run0", "action_field", {0: 0.6, 1: 0.8, 2: 0.7})
+    run1 = folder("run1", "action_field", {0: 0.8, 1: 0.6})  # seed 2 unfinished: only scenes both runs ended count
+    base = folder("base", "heuristic", {0: 0.5, 1: 0.6, 2: 0.9})
+    result = CliRunner().invoke(app, ["compare", f"{run0},{run1}", base])
+    assert result.exit_code == 0, result.output
+    # Per scene the runs' mean (0.7, 0.7) against the heuristic's (0.5, 0.6): differences 0.2 and 0.1.
+    assert "| tshirt hard | 2 | 0.700 | 0.550 | +0.150 ± 0.050 |" in result.output
+
+    other_cell = folder("old", "action_field", {0: 0.6}, physics=2)
+    refused = CliRunner().invoke(app, ["compare", f"{run0},{other_cell}", base])
+    assert refused.exit_code != 0
+    assert "different physics" in str(refused.exception)
