@@ -259,14 +259,19 @@ class PairedDifference:
     se: float
 
 
+def final_values(rows: list[dict], policy: str, metric: str = "coverages") -> dict[tuple, float]:
+    """Each finished scene's (category, difficulty, seed) and its last ``metric`` value for one policy."""
+    return {(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
+            for r in rows if r["policy"] == policy and metric in r}
+
+
 def mean_over_runs(runs: list[tuple[list[dict], str]], metric: str = "coverages") -> list[dict]:
     """One row per scene that every run finished, its final ``metric`` the runs' mean (policy ``"mean"``).
 
     Several training runs of one recipe end apart by more than their recipes do; judged by scene as the
     mean of its runs, a recipe is compared without the draw of one run.
     """
-    finals = [{(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
-               for r in rows if r["policy"] == policy and metric in r} for rows, policy in runs]
+    finals = [final_values(rows, policy, metric) for rows, policy in runs]
     shared = sorted(set.intersection(*(set(f) for f in finals)))
     return [{"policy": "mean", "category": c, "difficulty": d, "seed": s,
              metric: [float(np.mean([f[(c, d, s)] for f in finals]))]} for c, d, s in shared]
@@ -280,17 +285,13 @@ def paired_final_coverage(rows_a: list[dict], policy_a: str, rows_b: list[dict],
     The rows may come from two folders: a scene is (category, difficulty, seed) on the
     cell both folders name, so the same seed is the same crumpled state.
     """
-    def finals(rows: list[dict], policy: str) -> dict[tuple, float]:
-        return {(r["category"], r["difficulty"], r["seed"]): r[metric][-1]
-                for r in rows if r["policy"] == policy and metric in r}
-
     def paired(keys: list[tuple], category: str, difficulty: str) -> PairedDifference:
         diff = np.array([a[k] - b[k] for k in keys])
         se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
         return PairedDifference(category, difficulty, len(keys), float(np.mean([a[k] for k in keys])),
                                 float(np.mean([b[k] for k in keys])), float(diff.mean()), se)
 
-    a, b = finals(rows_a, policy_a), finals(rows_b, policy_b)
+    a, b = final_values(rows_a, policy_a, metric), final_values(rows_b, policy_b, metric)
     shared = sorted(a.keys() & b.keys())
     tasks = sorted({k[:2] for k in shared})
     out = [paired([k for k in shared if k[:2] == task], *task) for task in tasks]
