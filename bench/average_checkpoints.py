@@ -1,17 +1,21 @@
-"""Average the weights of two action-field checkpoints of one lineage (a "model soup").
+"""Average the weights of action-field checkpoints of one lineage (a "model soup").
 
-    python bench/average_checkpoints.py --a policies/checkpoints/action_field.pt --b runs/state_three/last.pt \
+    python bench/average_checkpoints.py --from policies/checkpoints/action_field.pt --from runs/state_three/last.pt \
         --out runs/soup_shipped_three/last.pt
 
-Both must share the network configuration; floating-point tensors are averaged (``--weight`` is b's share),
-integer ones (BatchNorm's batch counters) are taken from b. The result has b's metadata, no optimizer state,
-and loads wherever a training checkpoint does (``--checkpoint`` of `robot-app eval`). docs/expert_data.md.
+All must share the network configuration; floating-point tensors are averaged (uniformly, or by ``--weights``),
+integer ones (BatchNorm's batch counters) are taken from the last. The result has the last one's metadata, no
+optimizer state, and loads wherever a training checkpoint does (``--checkpoint`` of `robot-app eval`).
+Averaging only makes sense for runs fine-tuned from one start (docs/expert_data.md); runs from different
+first weights are averaged by `robot-app export-checkpoint --from A --from B` instead (an ensemble of outputs).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
+from typing import Sequence
 
 import torch
 
@@ -19,44 +23,62 @@ from drivers.errors import PolicyError
 from policies.checkpoint import read_payload
 
 
-def average_payloads(a: dict, b: dict, weight_b: float) -> dict:
-    """(1 - weight_b) * a + weight_b * b, tensor by tensor, in b's dtypes and with b's metadata."""
-    if a["kind"] != b["kind"] or a["network"] != b["network"]:
-        raise ValueError("the checkpoints differ in kind or network configuration: they cannot be averaged")
-    if a["model"].keys() != b["model"].keys():
-        raise ValueError("the checkpoints hold different tensors: they cannot be averaged")
+def average_payloads(payloads: Sequence[dict], weights: Sequence[float]) -> dict:
+    """sum_i weights[i] * payloads[i], tensor by tensor, in the last one's dtypes and with its metadata."""
+    if len(payloads) < 2 or len(payloads) != len(weights):
+        raise ValueError("give at least two checkpoints and one weight each")
+    last = payloads[-1]
+    for other in payloads[:-1]:
+        if other["kind"] != last["kind"] or other["network"] != last["network"]:
+            raise ValueError("the checkpoints differ in kind or network configuration: they cannot be averaged")
+        if other["model"].keys() != last["model"].keys():
+            raise ValueError("the checkpoints hold different tensors: they cannot be averaged")
     model = {}
-    for name, tb in b["model"].items():
-        ta = a["model"][name]
-        if tb.is_floating_point():
-            model[name] = ((1 - weight_b) * ta.float() + weight_b * tb.float()).to(tb.dtype)
+    for name, tensor in last["model"].items():
+        if tensor.is_floating_point():
+            mean = sum(w * p["model"][name].float() for w, p in zip(weights, payloads))
+            model[name] = mean.to(tensor.dtype)
         else:
-            model[name] = tb
-    out = {k: v for k, v in b.items() if k != "optimizer"}
+            model[name] = tensor
+    out = {k: v for k, v in last.items() if k != "optimizer"}
     out["model"] = model
     return out
 
 
+def parse_weights(text: str | None, count: int) -> list[float]:
+    """Uniform when not given; otherwise one share per checkpoint, each in [0, 1], summing to 1."""
+    if text is None:
+        return [1.0 / count] * count
+    weights = [float(w) for w in text.split(",")]
+    if len(weights) != count or any(not 0.0 <= w <= 1.0 for w in weights) or not math.isclose(sum(weights), 1.0):
+        raise ValueError(f"--weights needs {count} shares in [0, 1] that sum to 1, not {text!r}")
+    return weights
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--a", type=Path, required=True)
-    parser.add_argument("--b", type=Path, required=True)
-    parser.add_argument("--weight", type=float, default=0.5, help="b's share of the average, in [0, 1]")
+    parser.add_argument("--from", dest="sources", type=Path, action="append", required=True,
+                        help="a checkpoint (give two or more)")
+    parser.add_argument("--weights", help="comma-separated shares, one per --from, summing to 1 (default: equal)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    if not 0.0 <= args.weight <= 1.0:
-        raise SystemExit(f"--weight must lie in [0, 1], not {args.weight}")
+    if len(args.sources) < 2:
+        raise SystemExit("give at least two --from checkpoints to average")
     try:
-        a, b = read_payload(args.a), read_payload(args.b)  # checked to be robot-app's, loaded as weights only
+        weights = parse_weights(args.weights, len(args.sources))
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    try:
+        payloads = [read_payload(p) for p in args.sources]  # checked to be robot-app's, loaded as weights only
     except PolicyError as error:
         raise SystemExit(str(error)) from None
     try:
-        averaged = average_payloads(a, b, args.weight)
+        averaged = average_payloads(payloads, weights)
     except ValueError as error:
-        raise SystemExit(f"{args.a} and {args.b}: {error}") from None
+        raise SystemExit(f"{', '.join(map(str, args.sources))}: {error}") from None
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(averaged, args.out)
-    print(f"wrote {args.out}: {1 - args.weight:.2f} x {args.a} + {args.weight:.2f} x {args.b}")
+    print(f"wrote {args.out}: " + " + ".join(f"{w:.2f} x {p}" for w, p in zip(weights, args.sources)))
 
 
 if __name__ == "__main__":
