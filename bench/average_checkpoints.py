@@ -49,9 +49,13 @@ def parse_weights(text: str | None, count: int) -> list[float]:
     """Uniform when not given; otherwise one share per checkpoint, each in [0, 1], summing to 1."""
     if text is None:
         return [1.0 / count] * count
-    weights = [float(w) for w in text.split(",")]
+    problem = ValueError(f"--weights needs {count} shares in [0, 1] that sum to 1, not {text!r}")
+    try:
+        weights = [float(w) for w in text.split(",")]
+    except ValueError:
+        raise problem from None
     if len(weights) != count or any(not 0.0 <= w <= 1.0 for w in weights) or not math.isclose(sum(weights), 1.0):
-        raise ValueError(f"--weights needs {count} shares in [0, 1] that sum to 1, not {text!r}")
+        raise problem
     return weights
 
 

@@ -34,7 +34,7 @@ def test_checkpoints_of_different_networks_are_refused():
         average_payloads([_payload(1.0), _payload(2.0), _payload(3.0, network={"width": 64})], [0.3, 0.3, 0.4])
 
 
-@pytest.mark.parametrize("text", ["0.5", "0.5,0.6", "1.5,-0.5"])
+@pytest.mark.parametrize("text", ["0.5", "0.5,0.6", "1.5,-0.5", "half,half"])
 def test_weights_that_do_not_give_each_checkpoint_a_share_summing_to_one_are_refused(text: str):
     with pytest.raises(ValueError, match="sum to 1"):
         parse_weights(text, 2)
