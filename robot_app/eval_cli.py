@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, NamedTuple, Optional
 
 import typer
 
@@ -127,6 +127,16 @@ def eval_cmd(
     failures.finish()  # after the reports: the tables hold every trial that did finish
 
 
+class _FolderRun(NamedTuple):
+    """One FOLDER:POLICY of `compare`: which side it is on, its rows and what its config.json recorded."""
+    side: int
+    spec: str
+    rows: list[dict]
+    policy: str
+    physics: int
+    task: str
+
+
 def compare_cmd(
     a: Annotated[str, typer.Argument(help="FOLDER:POLICY, e.g. results/evaluations/oracle:action_field; several, "
                                           "comma-separated (runs of one recipe): each scene's mean over them")],
@@ -140,7 +150,7 @@ def compare_cmd(
     from robot_app.evaluation import read_results
     from robot_app.eval_summary import mean_over_runs, paired_final_coverage
 
-    runs = []  # (side, spec, rows, policy, physics version, task)
+    runs: list[_FolderRun] = []
     for side, specs in ((0, a), (1, b)):
         for spec in specs.split(","):
             folder, _, policy = spec.strip().rpartition(":")
@@ -148,19 +158,20 @@ def compare_cmd(
                 raise ConfigError(f"{spec!r}: give FOLDER:POLICY")
             config = Path(folder) / "config.json"
             settings = json.loads(config.read_text()) if config.exists() else {}
-            runs.append((side, spec, read_results(Path(folder)), policy, recorded_physics_version(settings),
-                         settings.get("task", "smooth")))
+            runs.append(_FolderRun(side, spec, read_results(Path(folder)), policy,
+                                   recorded_physics_version(settings), settings.get("task", "smooth")))
     first = runs[0]
     for run in runs[1:]:
-        if run[4] != first[4]:
-            raise ConfigError(f"{first[1]} and {run[1]} ran on different physics (physics_version {first[4]} and "
-                              f"{run[4]}): their scenes differ")
-        if run[5] != first[5]:
-            raise ConfigError(f"{first[1]} is a {first[5]} folder and {run[1]} a {run[5]} one: compare folders of one task")
-    metric = "ious" if first[5] == "align" else "coverages"
+        if run.physics != first.physics:
+            raise ConfigError(f"{first.spec} and {run.spec} ran on different physics (physics_version {first.physics} "
+                              f"and {run.physics}): their scenes differ")
+        if run.task != first.task:
+            raise ConfigError(f"{first.spec} is a {first.task} folder and {run.spec} a {run.task} one: "
+                              f"compare folders of one task")
+    metric = "ious" if first.task == "align" else "coverages"
     sides = []
     for side in (0, 1):
-        of_side = [(rows, policy) for s, _, rows, policy, _, _ in runs if s == side]
+        of_side = [(run.rows, run.policy) for run in runs if run.side == side]
         sides.append(of_side[0] if len(of_side) == 1 else (mean_over_runs(of_side, metric), "mean"))
     rows = paired_final_coverage(sides[0][0], sides[0][1], sides[1][0], sides[1][1], metric)
     if not rows:
