@@ -4,8 +4,10 @@
         --out runs/soup_shipped_three/last.pt
 
 All must share the network configuration; floating-point tensors are averaged (uniformly, or by ``--weights``),
-integer ones (BatchNorm's batch counters) are taken from the last. The result has the last one's metadata, no
-optimizer state, and loads wherever a training checkpoint does (``--checkpoint`` of `robot-app eval`).
+integer ones (BatchNorm's batch counters) are taken from the last. The result has the last one's metadata plus
+``extra["averaged_from"]`` (each member's path, share, seed and data), no optimizer state, and loads wherever a
+training checkpoint does (``--checkpoint`` of `robot-app eval`, ``--from`` of `robot-app export-checkpoint`, whose
+model card then lists the members).
 Averaging only makes sense for runs fine-tuned from one start (docs/expert_data.md); runs from different
 first weights are averaged by `robot-app export-checkpoint --from A --from B` instead (an ensemble of outputs).
 """
@@ -23,9 +25,10 @@ from drivers.errors import PolicyError
 from policies.checkpoint import read_payload
 
 
-def average_payloads(payloads: Sequence[dict], weights: Sequence[float]) -> dict:
-    """sum_i weights[i] * payloads[i], tensor by tensor, in the last one's dtypes and with its metadata."""
-    if len(payloads) < 2 or len(payloads) != len(weights):
+def average_payloads(payloads: Sequence[dict], weights: Sequence[float], names: Sequence[str]) -> dict:
+    """sum_i weights[i] * payloads[i], tensor by tensor, in the last one's dtypes and with its metadata;
+    ``names`` (where each payload was read) go into the record of the members."""
+    if len(payloads) < 2 or not len(payloads) == len(weights) == len(names):
         raise ValueError("give at least two checkpoints and one weight each")
     last = payloads[-1]
     for other in payloads[:-1]:
@@ -42,7 +45,18 @@ def average_payloads(payloads: Sequence[dict], weights: Sequence[float]) -> dict
             model[name] = tensor
     out = {k: v for k, v in last.items() if k != "optimizer"}
     out["model"] = model
+    # The training metadata is the last member's alone: the card must say whose weights went in.
+    out["extra"] = {**last.get("extra", {}), "averaged_from": [
+        {"from": name, "share": weight, **_member_facts(payload)}
+        for name, weight, payload in zip(names, weights, payloads)]}
     return out
+
+
+def _member_facts(payload: dict) -> dict:
+    extra = payload.get("extra", {})
+    config = extra.get("train_config", {})
+    return {"seed": config.get("seed"), "lambda_rank": config.get("loss", {}).get("lambda_rank"),
+            "samples": extra.get("data", {}).get("samples"), "init_from": extra.get("init_from")}
 
 
 def parse_weights(text: str | None, count: int) -> list[float]:
@@ -77,7 +91,7 @@ def main() -> None:
     except PolicyError as error:
         raise SystemExit(str(error)) from None
     try:
-        averaged = average_payloads(payloads, weights)
+        averaged = average_payloads(payloads, weights, [str(p) for p in args.sources])
     except ValueError as error:
         raise SystemExit(f"{', '.join(map(str, args.sources))}: {error}") from None
     args.out.parent.mkdir(parents=True, exist_ok=True)

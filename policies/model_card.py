@@ -117,6 +117,18 @@ def _ensemble_section(members: list[dict]) -> list[str]:
             "the training section below is the first member's.", "", *rows, ""]
 
 
+def _average_section(members: list[dict]) -> list[str]:
+    if not members:
+        return []
+    rows = [f"- `{m['from']}`: share {m['share']:.3f}, training seed {m.get('seed')}, listwise weight "
+            f"{m.get('lambda_rank')}, {m.get('samples')} labelled pulls, started from `{m.get('init_from')}`"
+            for m in members]
+    return ["## Weight average", "",
+            f"The tensor-by-tensor weighted mean of {len(members)} fine-tunes of one start "
+            "(`bench/average_checkpoints.py`, a model soup): one network of a single member's size and speed; "
+            "the training section below is the last member's.", "", *rows, ""]
+
+
 def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs: list[Path] | None = None,
                      figures: list[Path] | None = None) -> Path:
     extra = payload.get("extra", {})
@@ -130,6 +142,7 @@ def write_model_card(path: Path, checkpoint_name: str, payload: dict, eval_dirs:
         *([_inference_line(extra.get("train_config", {})), ""]
           if payload.get("kind", "action_field") == "action_field" else []),
         *_ensemble_section(extra.get("ensemble_of", [])),
+        *_average_section(extra.get("averaged_from", [])),
         *_training_section(extra, payload.get("network", {})),
         *(["Figures of the training run (label distribution before/after pruning, loss curves, maps on "
            "validation scenes):", "", *figure_lines, ""] if figure_lines else []),

@@ -76,9 +76,16 @@ def export_checkpoint(
         extra["ensemble_of"] = [{"from": str(s), **m} for s, m in zip(sources, members)]
     save_checkpoint(dest, net, extra, half=True)
     try:
-        figures = copy_training_figures(sources[0].parent, dest.with_name(dest.stem + "_training"))
+        figures = copy_training_figures(_training_run_dir(sources[0], extra), dest.with_name(dest.stem + "_training"))
         card = write_model_card(dest.with_suffix(".md"), dest.name, {**payload, "extra": extra}, eval_dir, figures)
     except FileNotFoundError as exc:
         raise typer.BadParameter(str(exc), param_hint="--eval") from None
     mean_of = f", the mean of {len(sources)} action fields" if len(sources) > 1 else ""
     typer.echo(f"wrote {dest} ({dest.stat().st_size / 1e6:.1f} MB, fp16, {payload.get('kind', 'action_field')}{mean_of}) and {card}")
+
+
+def _training_run_dir(source: Path, extra: dict) -> Path:
+    """The folder whose training figures belong to the card: a weight average has none of its own, and its
+    card's training section is the last member's, so its figures are that member's too."""
+    members = extra.get("averaged_from", [])
+    return Path(members[-1]["from"]).parent if members else source.parent
