@@ -64,6 +64,9 @@ def _training_section(extra: dict, network: dict) -> list[str]:
         f"score heads {network.get('score_channels')}",
         *([f"- fine-tuned: started from the weights of `{extra['init_from']}`; the epochs and time above are this run's alone"]
           if extra.get("init_from") else []),
+        *([f"- this file replaced an earlier one (sha256 {extra['replaces']['sha256']}, exported from "
+           f"`{extra['replaces']['exported_from']}`): a path above that names this file means those weights"]
+          if extra.get("replaces") else []),
         "- training configuration:",
         "",
         "```json",

@@ -67,6 +67,7 @@ def export_checkpoint(
     net, payload = loaded[0]
     extra = dict(payload["extra"])
     extra["exported_from"] = " + ".join(map(str, sources))
+    extra.pop("replaces", None)  # a shipped file exported again says what it replaces here, not there
     if len(loaded) > 1:
         try:
             net, members = ensemble_of_checkpoints(loaded)
@@ -74,6 +75,9 @@ def export_checkpoint(
             raise typer.BadParameter(str(exc), param_hint="--from") from None
         # The card's training section is the first member's; each member's own run is named here.
         extra["ensemble_of"] = [{"from": str(s), **m} for s, m in zip(sources, members)]
+    replaced = _replaced_checkpoint(dest, extra["exported_from"]) if dest.exists() else None
+    if replaced:
+        extra["replaces"] = replaced
     save_checkpoint(dest, net, extra, half=True)
     try:
         figures = copy_training_figures(_training_run_dir(sources[0], extra), dest.with_name(dest.stem + "_training"))
@@ -89,3 +93,20 @@ def _training_run_dir(source: Path, extra: dict) -> Path:
     card's training section is the last member's, so its figures are that member's too."""
     members = extra.get("averaged_from", [])
     return Path(members[-1]["from"]).parent if members else source.parent
+
+
+def _replaced_checkpoint(dest: Path, exported_from: str) -> dict | None:
+    """What the file about to be overwritten was: a fine-tune that started from it names it by path, and once it
+    is overwritten only this record says which weights that meant. Exporting the same run again keeps the record
+    the file already had."""
+    from drivers.errors import PolicyError
+    from policies.checkpoint import read_payload
+    from policies.inference import file_digest
+
+    try:
+        before = read_payload(dest).get("extra", {})
+    except PolicyError:
+        before = {}  # not a checkpoint robot-app can read: still name its bytes
+    if before.get("exported_from") == exported_from:
+        return before.get("replaces")
+    return {"sha256": file_digest(dest), "exported_from": before.get("exported_from", "?")}

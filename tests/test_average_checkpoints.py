@@ -11,6 +11,7 @@ import torch
 
 from bench.average_checkpoints import average_payloads, parse_weights
 from policies.checkpoint import load_checkpoint, read_payload, save_checkpoint
+from policies.inference import file_digest
 from policies.network import ActionFieldNet, NetworkConfig
 from robot_app.train_cli import export_checkpoint
 
@@ -72,11 +73,17 @@ def test_an_exported_weight_average_names_its_members_and_carries_the_last_membe
     name = next(k for k, v in averaged.items() if v.is_floating_point() and not torch.equal(members[0][k], members[1][k]))
     assert torch.allclose(averaged[name], 0.25 * members[0][name] + 0.75 * members[1][name], atol=1e-6)
 
+    # The members started from a shipped file that the soup now replaces: the card must say which weights those were.
     shipped = tmp_path / "ship" / "soup.pt"
+    export_checkpoint(sources=[first], dest=shipped, eval_dir=None)
+    start_digest = file_digest(shipped)
     export_checkpoint(sources=[soup], dest=shipped, eval_dir=None)
+    export_checkpoint(sources=[soup], dest=shipped, eval_dir=None)  # exported again: still names the first file
     _, payload = load_checkpoint(shipped)
     assert [m["seed"] for m in payload["extra"]["averaged_from"]] == [0, 1]
+    assert payload["extra"]["replaces"] == {"sha256": start_digest, "exported_from": str(first)}
     card = (tmp_path / "ship" / "soup.md").read_text()
+    assert f"replaced an earlier one (sha256 {start_digest}, exported from `{first}`)" in card
     assert "## Weight average" in card and "mean of 2 fine-tunes" in card
     assert f"`{second}`: share 0.750, training seed 1, listwise weight 1.0, 101 labelled pulls" in card
     # The soup's folder has no figures of its own: the card's training section is run 1's, so are its figures.
