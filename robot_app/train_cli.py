@@ -67,7 +67,7 @@ def export_checkpoint(
     net, payload = loaded[0]
     extra = dict(payload["extra"])
     extra["exported_from"] = " + ".join(map(str, sources))
-    extra.pop("replaces", None)  # a shipped file exported again says what it replaces here, not there
+    extra.pop("replaces", None)  # a source that is itself a shipped file: what it replaced is not what dest replaces
     if len(loaded) > 1:
         try:
             net, members = ensemble_of_checkpoints(loaded)
