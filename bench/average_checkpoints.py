@@ -23,6 +23,7 @@ import torch
 
 from drivers.errors import PolicyError
 from policies.checkpoint import read_payload
+from policies.ensemble import run_facts
 
 
 def average_payloads(payloads: Sequence[dict], weights: Sequence[float], names: Sequence[str]) -> dict:
@@ -47,16 +48,9 @@ def average_payloads(payloads: Sequence[dict], weights: Sequence[float], names: 
     out["model"] = model
     # The training metadata is the last member's alone: the card must say whose weights went in.
     out["extra"] = {**last.get("extra", {}), "averaged_from": [
-        {"from": name, "share": weight, **_member_facts(payload)}
+        {"from": name, "share": weight, **run_facts(payload)}
         for name, weight, payload in zip(names, weights, payloads)]}
     return out
-
-
-def _member_facts(payload: dict) -> dict:
-    extra = payload.get("extra", {})
-    config = extra.get("train_config", {})
-    return {"seed": config.get("seed"), "lambda_rank": config.get("loss", {}).get("lambda_rank"),
-            "samples": extra.get("data", {}).get("samples"), "init_from": extra.get("init_from")}
 
 
 def parse_weights(text: str | None, count: int) -> list[float]:

@@ -38,6 +38,13 @@ def ensemble_of_checkpoints(loaded: list[tuple]) -> tuple[ActionFieldEnsemble, l
     """The ensemble of loaded ``(net, payload)`` checkpoints, and what each member's card line says of it."""
     if any(payload.get("kind", "action_field") != "action_field" or payload.get("members") for _, payload in loaded):
         raise PolicyError("an ensemble is made of single action-field checkpoints")
-    members = [{"seed": payload["extra"].get("train_config", {}).get("seed"),
-                "samples": payload["extra"].get("data", {}).get("samples")} for _, payload in loaded]
-    return ActionFieldEnsemble([net for net, _ in loaded]), members
+    return ActionFieldEnsemble([net for net, _ in loaded]), [run_facts(payload) for _, payload in loaded]
+
+
+def run_facts(payload: dict) -> dict:
+    """What a card says of one member of an ensemble or a weight average: its training run's seed, ranking
+    weight, data and start."""
+    extra = payload.get("extra", {})
+    config = extra.get("train_config", {})
+    return {"seed": config.get("seed"), "lambda_rank": config.get("loss", {}).get("lambda_rank"),
+            "samples": extra.get("data", {}).get("samples"), "init_from": extra.get("init_from")}
