@@ -74,6 +74,10 @@ class TrainConfig:
     # label variance lies between states); a policy's arg-max needs only the order within a state. "none": the
     # gain itself.
     label_baseline: str = "none"
+    # Alignment only: each pull's label is its IoU change plus this weight times its coverage change (projected
+    # area). The IoU change is zero for most pulls of a crumple that does not yet overlap its target, and
+    # flattening pays in IoU only pulls later; 0: the IoU change alone (the paper's label).
+    coverage_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.label_baseline not in ("none", "state"):
@@ -82,6 +86,9 @@ class TrainConfig:
             raise ConfigError(f"data_fraction {self.data_fraction} must lie in (0, 1]")
         if self.max_seeds < 0:
             raise ConfigError(f"max_seeds {self.max_seeds} must be 0 (all) or a count of scene seeds")
+        if self.coverage_weight < 0 or (self.coverage_weight and self.label != "iou_delta"):
+            raise ConfigError(f"coverage_weight {self.coverage_weight} must be 0, or positive with label = "
+                              "\"iou_delta\" (alignment: the coverage change added to the IoU change)")
         if self.label not in LABELS:
             raise ConfigError(f"unknown label {self.label!r}; use view_coverage_delta or coverage_delta (smoothing: "
                               "the coverage the camera sees, or the projected area), or iou_delta (alignment)")

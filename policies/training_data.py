@@ -148,11 +148,14 @@ class TrainingData:
             unlabelled = [str(s.path) for s in stores if np.isnan(s.read_samples()[config.label]).any()]
             raise ConfigError(f"{', '.join(unlabelled)} has no {config.label} label (made before the generator "
                               "recorded it): train with label = \"coverage_delta\" or on a store generated since")
+        # The flattening part of an alignment label: the same towards every target.
+        flattening = config.coverage_weight * samples["coverage_delta"].astype(np.float32)
+        labels = labels + flattening
         self.raw_labels = labels
         self.raw_scene, self.raw_action = samples["scene"], samples["action"]
         rows, variant, row_labels = np.arange(len(labels)), np.zeros(len(labels), int), labels
         if self.bank is not None:
-            rows, variant, row_labels = self._other_targets(samples["scene"], labels, after)
+            rows, variant, row_labels = self._other_targets(samples["scene"], labels, after, flattening)
         kept = prune_indices(row_labels, config.prune)  # by the gain itself, whatever the baseline
         if config.label_baseline == "state":
             # A state is a scene towards one target.
@@ -171,10 +174,11 @@ class TrainingData:
         self.train_idx = np.flatnonzero(~is_val)
         self.val_idx = np.flatnonzero(is_val)
 
-    def _other_targets(self, scene: np.ndarray, labels: np.ndarray, after: np.ndarray
+    def _other_targets(self, scene: np.ndarray, labels: np.ndarray, after: np.ndarray, flattening: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every pull towards the paper's pose (its stored label), and each pull whose after-mask the store
-        kept towards each other target too: the IoU change computed from the masks before and after."""
+        kept towards each other target too: the IoU change computed from the masks before and after (plus
+        the label's flattening part, which no target changes)."""
         rows, variant, out = [np.arange(len(labels))], [np.zeros(len(labels), int)], [labels]
         kept = np.flatnonzero(after.any(axis=(1, 2)))
         # Every pull's label towards each target before pruning (NaN without an after-mask): the ranking check.
@@ -184,7 +188,7 @@ class TrainingData:
             for part in np.array_split(kept, max(1, len(kept) // 4096)):
                 target = self.bank[scene[part], v]
                 before = self.mask[scene[part]]
-                raw[part] = _iou(after[part], target) - _iou(before, target)
+                raw[part] = _iou(after[part], target) - _iou(before, target) + flattening[part]
             self.raw_variant_labels[v] = raw
             rows.append(kept)
             variant.append(np.full(len(kept), v))

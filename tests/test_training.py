@@ -153,6 +153,30 @@ def test_a_state_baseline_leaves_each_states_labels_centred_and_prunes_by_the_ga
         TrainConfig(label_baseline="scene")
 
 
+def test_an_alignment_label_can_count_the_pulls_flattening_too(synthetic_store):
+    store = DataStore.open(synthetic_store)
+    samples = store.read_samples()
+    keep_all = PruneConfig(drop_negative=False, keep_low_fraction=1.0)
+    plain = TrainingData(store, TrainConfig(label="iou_delta", prune=keep_all))
+    both = TrainingData(store, TrainConfig(label="iou_delta", coverage_weight=0.5, prune=keep_all))
+    assert plain.label == pytest.approx(samples["iou_delta"], abs=1e-6)
+    assert both.label == pytest.approx(samples["iou_delta"] + 0.5 * samples["coverage_delta"], abs=1e-6)
+    # Pruning goes by the combined label: a pull that lost IoU but flattened enough is kept.
+    pruned = TrainingData(store, TrainConfig(label="iou_delta", coverage_weight=0.5))
+    assert len(pruned.label) > 0 and (pruned.label >= 0).all()
+    rescued = (samples["iou_delta"] < 0) & (samples["iou_delta"] + 0.5 * samples["coverage_delta"] >= 0.005)
+    assert rescued.any() and np.isin(np.flatnonzero(rescued), _kept_rows(pruned, samples)).all()
+    with pytest.raises(ConfigError, match="coverage_weight"):
+        TrainConfig(coverage_weight=0.5)  # a smoothing label already is the coverage change
+    with pytest.raises(ConfigError, match="coverage_weight"):
+        TrainConfig(label="iou_delta", coverage_weight=-1.0)
+
+
+def _kept_rows(data: TrainingData, samples: dict) -> np.ndarray:
+    """The store rows a TrainingData kept, matched by each pull's action."""
+    return np.flatnonzero((samples["action"][:, None, :] == data.action[None, :, :]).all(axis=2).any(axis=1))
+
+
 def test_training_data_joins_several_stores(tmp_path):
     rng = np.random.default_rng(0)
     paths = []
