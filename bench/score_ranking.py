@@ -164,7 +164,7 @@ def main() -> None:
     held = {"val": "held-out ", "unseen": "unseen ", "all": ""}[args.split]
     if args.sam_checkpoint:
         r = ranking_of(sam_values(args.sam_checkpoint, data, states))
-        print(f"{args.sam_checkpoint} on {r.states} {held}states of {stores} ({config.label}): best-valued pull "
+        print(f"{args.sam_checkpoint} on {r.states} {held}states of {stores} ({config.label_name}): best-valued pull "
               f"within 0.01 of the best on {r.within_001:.1%} (chance {r.chance_within_001:.1%}), "
               f"mean regret {r.regret:.4f}")
         return
@@ -172,7 +172,7 @@ def main() -> None:
         net = HeuristicScore()
         net.masks = data.mask[states]
         # One batch: the heuristic reads the masks of the batch's states by position.
-        report(net, "the heuristic", data, states, f"{held}states of {stores} ({config.label})", batch=max(len(states), 1))
+        report(net, "the heuristic", data, states, f"{held}states of {stores} ({config.label_name})", batch=max(len(states), 1))
         return
     candidates = [(name, net) for name, (net, _) in loaded.items()]
     nets = [net for _, net in candidates]
@@ -181,7 +181,7 @@ def main() -> None:
     view = "mirror-averaged" if args.mirror_average else "one-image pass"
     for name, net in candidates:
         report(Mirrored(net) if args.mirror_average else net, name, data, states,
-               f"{held}states of {stores} ({config.label}, {view})")
+               f"{held}states of {stores} ({config.label_name}, {view})")
 
 
 def report(net, name: str, data: TrainingData, states: np.ndarray, where: str, batch: int = 32) -> None:

@@ -193,7 +193,7 @@ def train(
     if (net.config.height, net.config.width) != (h, w):
         raise ConfigError(f"the network is {net.config.width}x{net.config.height} px but the data is {w}x{h} px; "
                           "start from a checkpoint trained at the data's resolution, or from scratch")
-    write_label_histogram(out_dir / "labels.png", data.raw_labels, data.label, config.label)
+    write_label_histogram(out_dir / "labels.png", data.raw_labels, data.label, config.label_name)
     progress(
         f"{len(data.raw_labels)} samples, {len(data.label)} after pruning (label distribution: {out_dir / 'labels.png'}); "
         f"{len(data.train_idx)} train / {len(data.val_idx)} validation (held-out scenes)"

@@ -98,6 +98,11 @@ class TrainConfig:
             raise ConfigError(f"target_variants {self.target_variants} must be at least 1 (the paper's pose)")
 
     @property
+    def label_name(self) -> str:
+        """What a pull is labelled with, as a figure's axis names it."""
+        return f"{self.label} + {self.coverage_weight:g} coverage_delta" if self.coverage_weight else self.label
+
+    @property
     def alignment(self) -> bool:
         """Trained for one target pose: only the top-bottom mirror keeps a pull's IoU label (the target,
         neck to the image's right, is its own mirror image top to bottom); turns and left-right mirrors do not.

@@ -166,6 +166,7 @@ def test_an_alignment_label_can_count_the_pulls_flattening_too(synthetic_store):
     assert len(pruned.label) > 0 and (pruned.label >= 0).all()
     rescued = (samples["iou_delta"] < 0) & (samples["iou_delta"] + 0.5 * samples["coverage_delta"] >= 0.005)
     assert rescued.any() and np.isin(np.flatnonzero(rescued), _kept_rows(pruned, samples)).all()
+    assert TrainConfig(label="iou_delta", coverage_weight=0.5).label_name == "iou_delta + 0.5 coverage_delta"
     with pytest.raises(ConfigError, match="coverage_weight"):
         TrainConfig(coverage_weight=0.5)  # a smoothing label already is the coverage change
     with pytest.raises(ConfigError, match="coverage_weight"):
