@@ -121,6 +121,17 @@ def test_each_pull_is_labelled_towards_each_target_from_the_masks_the_store_kept
         TrainingData(store, _config())
 
 
+def test_the_flattening_part_of_a_label_is_the_same_towards_every_target(tmp_path):
+    from policies.training_data import TrainingData
+
+    store = _store_with_after_masks(tmp_path / "s")
+    plain = TrainingData(store, _config(), target_bank=_bank)
+    both = TrainingData(store, _config(coverage_weight=0.5), target_bank=_bank)
+    assert np.array_equal(plain.variant, both.variant) and np.array_equal(plain.action, both.action)
+    # Every pull of the store flattened by 0.01: each (pull, target) row gains half of that.
+    assert both.label - plain.label == pytest.approx(np.full(len(plain.label), 0.005), abs=1e-6)
+
+
 def test_the_target_turns_and_mirrors_with_the_scene_as_the_fourth_input_channel(tmp_path):
     from policies.training_data import TrainingData
 
