@@ -148,8 +148,10 @@ class TrainingData:
             unlabelled = [str(s.path) for s in stores if np.isnan(s.read_samples()[config.label]).any()]
             raise ConfigError(f"{', '.join(unlabelled)} has no {config.label} label (made before the generator "
                               "recorded it): train with label = \"coverage_delta\" or on a store generated since")
-        # The flattening part of an alignment label: the same towards every target.
-        flattening = config.coverage_weight * samples["coverage_delta"].astype(np.float32)
+        # The flattening part of an alignment label: the same towards every target. Not read at weight 0, so
+        # that a store's coverage label never touches an IoU label it is not asked to join.
+        flattening = (config.coverage_weight * samples["coverage_delta"].astype(np.float32) if config.coverage_weight
+                      else np.zeros_like(labels))
         labels = labels + flattening
         self.raw_labels = labels
         self.raw_scene, self.raw_action = samples["scene"], samples["action"]
