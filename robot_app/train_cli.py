@@ -22,6 +22,8 @@ def train_cmd(
     lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
     lambda_rank: Annotated[Optional[float], typer.Option(
         min=0.0, help="Override [loss] lambda_rank: the listwise ranking term's weight over each state's pulls (0: off).")] = None,
+    coverage_weight: Annotated[Optional[float], typer.Option(
+        min=0.0, help="Override [train] coverage_weight (alignment): add this weight times each pull's coverage change to its IoU label.")] = None,
     model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
     rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",
                                                       help="Override [train] rotations (random turns of the scene).")] = None,
@@ -41,7 +43,7 @@ def train_cmd(
 
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "bf16": bf16, "label": label, "lambda_s": lambda_s,
-                                     "lambda_rank": lambda_rank, "model": model,
+                                     "lambda_rank": lambda_rank, "coverage_weight": coverage_weight, "model": model,
                                      "rotations": rotations, "data_fraction": data_fraction,
                                      "max_seeds": max_seeds, "seed": seed})
     from robot_app.datagen import scene_target_bank, scene_targets
