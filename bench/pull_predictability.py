@@ -9,7 +9,9 @@ and the mean gain of what it picks, among all K pulls and among the action field
 choice the policy's score has to make). Rankers: single geometric features of the pull (how radially outward
 it points, the heuristic's score at its start, ...), gradient boosting on all of them (needs scikit-learn,
 not a dependency of the project: `pip install scikit-learn`), and the score of each --checkpoint at the
-pull's start pixel (one-image pass).
+pull's start pixel (one-image pass). A store made with height maps (`robot-app data expert --heights`) adds
+features of the cloth's height above the table under the pull and a boosting row that sees them too: whether
+the depth image tells more of a pull's gain than the colour image's outline does.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from policies.training_data import held_out
 
 FEATURES = ("radius", "outwardness", "length", "depth", "heuristic_score", "end_on_garment", "path_on_garment",
             "brightness")
+HEIGHT_FEATURES = ("height_at_start", "height_range_near_start", "max_height_on_path", "height_at_end")
 
 
 def pull_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray]) -> np.ndarray:
@@ -50,6 +53,24 @@ def pull_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray])
         rows.append([np.hypot(vx, vy) / radius, (np.cos(theta) * vx + np.sin(theta) * vy) / max(np.hypot(vx, vy), 1e-6),
                      d / radius, depth[r, c] / radius, h_score[r, c], float(mask[path_r[-1], path_c[-1]]),
                      float(mask[path_r, path_c].mean()), gray[r, c] / 255.0])
+    return np.asarray(rows, np.float64)
+
+
+def height_features(heights: np.ndarray, samples: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, len(HEIGHT_FEATURES)) in millimetres: under the start pixel (3x3 mean), the spread of heights within
+    two pixels of it (folds and edges of layers), the highest point the tip's path crosses, and under the end."""
+    h, w = heights.shape[1:]
+    kernel = np.ones((5, 5), np.uint8)
+    local = [(cv2.blur(m, (3, 3)), cv2.dilate(m, kernel) - cv2.erode(m, kernel)) for m in heights * 1000.0]
+    t = np.linspace(0.0, 1.0, 12)
+    rows = []
+    for scene, (x0, y0, theta, d) in zip(samples["scene"], samples["action"]):
+        mm = heights[int(scene)] * 1000.0
+        mean3, spread = local[int(scene)]
+        c, r = int(np.clip(round(x0), 0, w - 1)), int(np.clip(round(y0), 0, h - 1))
+        path_c = np.clip(np.round(x0 + t * d * np.cos(theta)).astype(int), 0, w - 1)
+        path_r = np.clip(np.round(y0 + t * d * np.sin(theta)).astype(int), 0, h - 1)
+        rows.append([mean3[r, c], spread[r, c], mm[path_r, path_c].max(), mm[path_r[-1], path_c[-1]]])
     return np.asarray(rows, np.float64)
 
 
@@ -88,19 +109,33 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, action="append", default=[],
                         help="an action-field checkpoint whose score ranks too (repeat)")
     parser.add_argument("--val-fraction", type=float, default=0.3, help="share of seeds held out (training's draw)")
+    parser.add_argument("--label", choices=("coverage_delta", "view_coverage_delta"), default="coverage_delta",
+                        help="the gain to rank by: the projected area's change, or the coverage the camera sees")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     store = DataStore.open(args.store)
     scenes, samples = store.read_scenes(), store.read_samples()
-    X, gain, state = pull_features(scenes, samples), samples["coverage_delta"].astype(np.float64), samples["scene"]
+    X, gain, state = pull_features(scenes, samples), samples[args.label].astype(np.float64), samples["scene"]
+    if not np.isfinite(gain).all():
+        raise SystemExit(f"{args.store} has no {args.label} label (a store made before Dec 18); use --label coverage_delta")
     val = held_out(scenes["seed"], args.val_fraction, 0)[state]
     rankers = {name: X[:, k] for k, name in enumerate(FEATURES)}
     rankers["-depth"] = -X[:, FEATURES.index("depth")]
+    if store.has_heights:
+        H = height_features(scenes["height"], samples)
+        rankers.update({name: H[:, k] for k, name in enumerate(HEIGHT_FEATURES)})
+        rankers["-height_at_start"] = -H[:, 0]
     try:
         from sklearn.ensemble import HistGradientBoostingRegressor
 
-        model = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.05, max_leaf_nodes=15, min_samples_leaf=40)
-        rankers["boosting (all features)"] = model.fit(X[~val], gain[~val]).predict(X)
+        def boosted(features: np.ndarray) -> np.ndarray:
+            model = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.05, max_leaf_nodes=15,
+                                                  min_samples_leaf=40, random_state=0)
+            return model.fit(features[~val], gain[~val]).predict(features)
+
+        rankers["boosting (all features)"] = boosted(X)
+        if store.has_heights:
+            rankers["boosting (all features and the heights)"] = boosted(np.hstack([X, H]))
     except ImportError:
         print("scikit-learn is not installed: the boosting row is left out (pip install scikit-learn)")
     for checkpoint in args.checkpoint:
@@ -135,7 +170,8 @@ def main() -> None:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         command = " ".join([f"python bench/pull_predictability.py --store {args.store}"]
-                           + [f"--checkpoint {c}" for c in args.checkpoint] + [f"--val-fraction {args.val_fraction:g}"])
+                           + [f"--checkpoint {c}" for c in args.checkpoint] + [f"--val-fraction {args.val_fraction:g}"]
+                           + ([f"--label {args.label}"] if args.label != "coverage_delta" else []))
         args.out.write_text(f"$ {command}\n\n{text}\n")
 
 

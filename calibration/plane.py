@@ -36,7 +36,27 @@ def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_ca
     v, u = np.mgrid[0 : depth_m.shape[0] : stride, 0 : depth_m.shape[1] : stride]
     z = depth_m[v, u]
     valid = np.isfinite(z) & (z > 0)
-    u, v, z = u[valid], v[valid], z[valid]
+    return _back_project(u[valid], v[valid], z[valid], intrinsics, T_base_camera)
+
+
+def height_map(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
+               plane: TablePlane = TablePlane()) -> np.ndarray:
+    """(H, W) float32: each pixel's height above the table plane in metres (0 where the depth has a hole).
+
+    What the cloth's layers and folds look like to a camera looking down: the colour image shows them only
+    through shading.
+    """
+    v, u = np.mgrid[0 : depth_m.shape[0], 0 : depth_m.shape[1]]
+    z = depth_m.astype(np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    points = _back_project(u[valid], v[valid], z[valid], intrinsics, T_base_camera)
+    heights = np.zeros(depth_m.shape, np.float32)
+    heights[valid] = points @ np.asarray(plane.normal, float) - plane.offset_m
+    return heights
+
+
+def _back_project(u: np.ndarray, v: np.ndarray, z: np.ndarray, intrinsics: CameraIntrinsics,
+                  T_base_camera: np.ndarray) -> np.ndarray:
     if intrinsics.distortion and any(intrinsics.distortion):
         import cv2
 

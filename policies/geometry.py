@@ -43,6 +43,12 @@ class PolicyImageSpec:
             return rgb
         return cv2.resize(rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
 
+    def resize_height(self, height_m: np.ndarray) -> np.ndarray:
+        """A height map (metres above the table) at the policy's resolution: each pixel the mean it covers."""
+        if height_m.shape == (self.height, self.width):
+            return height_m.astype(np.float32)
+        return cv2.resize(height_m.astype(np.float32), (self.width, self.height), interpolation=cv2.INTER_AREA)
+
     def resize_mask(self, mask: np.ndarray) -> np.ndarray:
         if mask.shape == (self.height, self.width):
             return mask.astype(bool)

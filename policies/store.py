@@ -12,6 +12,8 @@ Layout (one group):
   scenes/rollout   (S,)         int8    index into ROLLOUTS: which policy took those actions
   scenes/target    (S, H, W)    bool    the category's alignment target (paper's pose); stores made
                                         before it lack it
+  scenes/height    (S, H, W)    uint16  optional: height above the table from the depth image, 0.1 mm
+                                        units (read in metres)
   samples/scene    (N,)         int64   row in scenes/*
   samples/action   (N, 4)       float32 x_px, y_px, theta_rad, distance_px (policy image)
   samples/coverage_delta (N,)   float32 change of the garment's projected area over its flat area
@@ -84,6 +86,7 @@ _SAMPLE_FIELDS = {
     "contact": ((), "bool"),
     "proposer": ((), "int8"),
 }
+HEIGHT_UNIT_M = 1e-4  # scenes/height counts tenths of a millimetre: a cloth layer is about 1 mm
 # What a field reads as in a store made before it existed (format 1, or before Dec 18 for the in-view label).
 _V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
 
@@ -102,6 +105,7 @@ class SceneRecord:
     rollout: int = 0
     target: np.ndarray | None = None  # (H, W) bool
     after_masks: np.ndarray | None = None  # (n, H, W) bool, in stores made with after masks
+    height: np.ndarray | None = None  # (H, W) float32 metres above the table, in stores made with heights
 
 
 class DataStore:
@@ -113,7 +117,7 @@ class DataStore:
     # --- opening -------------------------------------------------------------
     @classmethod
     def create_or_open(cls, path: Path, height: int, width: int, attrs: dict,
-                       after_masks: bool = False) -> "DataStore":
+                       after_masks: bool = False, heights: bool = False) -> "DataStore":
         path = Path(path)
         if (path / "zarr.json").exists():
             store = cls.open(path, mode="a")
@@ -122,6 +126,9 @@ class DataStore:
                     f"{path} holds {store.image_shape[1]}x{store.image_shape[0]} images, not {width}x{height}; "
                     "use another --out or the same resolution"
                 )
+            if store.has_heights != heights:
+                raise ConfigError(f"{path} {'keeps' if store.has_heights else 'has no'} height maps; resume it "
+                                  f"{'with' if store.has_heights else 'without'} --heights or choose another --out")
             store._truncate_to_committed()
             return store
         group = zarr.open_group(str(path), mode="w")
@@ -131,6 +138,8 @@ class DataStore:
         group.create_array("scenes/target", shape=(0, height, width), chunks=(chunk, height, width), dtype="bool")
         if after_masks:
             group.create_array("samples/after_mask", shape=(0, height, width), chunks=(256, height, width), dtype="bool")
+        if heights:
+            group.create_array("scenes/height", shape=(0, height, width), chunks=(chunk, height, width), dtype="uint16")
         for name, (tail, dtype) in _SCENE_FIELDS.items():
             group.create_array(f"scenes/{name}", shape=(0, *tail), chunks=(4096, *tail), dtype=dtype)
         for name, (tail, dtype) in _SAMPLE_FIELDS.items():
@@ -167,13 +176,21 @@ class DataStore:
     def has_after_masks(self) -> bool:
         return "samples/after_mask" in self.group
 
+    @property
+    def has_heights(self) -> bool:
+        return "scenes/height" in self.group
+
+    def _image_arrays(self) -> list[str]:
+        """The per-scene images this store has: always rgb and mask, then those of the options it was made with."""
+        return ["rgb", "mask", *(["target"] if self.has_targets else []), *(["height"] if self.has_heights else [])]
+
     def _sample_arrays(self) -> list[str]:
         """The sample fields this store has arrays for (a store keeps the fields of the code that made it)."""
         return [name for name in _SAMPLE_FIELDS if f"samples/{name}" in self.group]
 
     def _truncate_to_committed(self) -> None:
         committed = self.committed
-        for name in ("rgb", "mask", *_SCENE_FIELDS, *(["target"] if self.has_targets else [])):
+        for name in (*self._image_arrays(), *_SCENE_FIELDS):
             arr = self.group[f"scenes/{name}"]
             if arr.shape[0] != committed["scenes"]:
                 arr.resize((committed["scenes"], *arr.shape[1:]))
@@ -243,6 +260,11 @@ class DataStore:
                 if scene.after_masks is None or len(scene.after_masks) != n:
                     raise ValueError("this store keeps the mask after every pull; the scene has none for its pulls")
                 self.group["samples/after_mask"].append(scene.after_masks.reshape(n, *scene.mask.shape))
+            if self.has_heights:
+                if scene.height is None:
+                    raise ValueError("this store keeps a height map of every scene; the scene has none")
+                units = np.clip(np.round(scene.height / HEIGHT_UNIT_M), 0, np.iinfo(np.uint16).max)
+                self.group["scenes/height"].append(units.astype(np.uint16)[None])
             for name in _SCENE_FIELDS:
                 self.group[f"scenes/{name}"].append(np.asarray([getattr(scene, name)], dtype=_SCENE_FIELDS[name][1]))
             self.group["samples/scene"].append(np.full(n, index, dtype="int64"))
@@ -278,6 +300,8 @@ class DataStore:
             out["mask"] = self.group["scenes/mask"][:s]
             if self.has_targets:
                 out["target"] = self.group["scenes/target"][:s]
+            if self.has_heights:
+                out["height"] = self.group["scenes/height"][:s].astype(np.float32) * np.float32(HEIGHT_UNIT_M)
         return out
 
     def read_after_masks(self) -> np.ndarray:

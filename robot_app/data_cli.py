@@ -96,6 +96,7 @@ def data_expert(
     ray_address: RayAddressOpt = None,
     vertices: VerticesOpt = 400,
     rank_by: Annotated[str, typer.Option(help="What the oracle's rollouts keep the best pull by: in_view (the coverage the camera sees, what a trial scores) or projected (the garment's projected area, as stores made before Dec 18).")] = "in_view",
+    heights: Annotated[bool, typer.Option(help="Keep each state's height map above the table (from the depth image) beside its colour image.")] = False,
 ) -> None:
     """On-policy expert data: pulls labelled at the states the oracle and the action field reach."""
 
@@ -108,7 +109,7 @@ def data_expert(
         categories=cats, hard_fraction=hard_fraction, flat_fraction=flat_fraction, oracle_fraction=oracle_fraction,
         vertices=vertices, task=task,
         candidates=OracleConfig(candidates=candidates, from_action_field=per_source, from_heuristic=max(per_source // 2, 1)),
-        checkpoint=str(checkpoint) if checkpoint else None, rank_by=rank_by,
+        checkpoint=str(checkpoint) if checkpoint else None, rank_by=rank_by, heights=heights,
     )
     bar, progress = _progress_bar(seeds, "pulls")
     store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,

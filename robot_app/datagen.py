@@ -245,7 +245,7 @@ _GENERATION_SECTIONS = ("generation", "physics", "camera")
 # Options added after stores were made: such a store was made with the default's behaviour.
 _BEFORE_THE_KEY = {"generation": {"outward_fraction": 0.0, "outward_spread_deg": 60.0, "flat_fraction": 0.0,
                                   "target_fraction": 0.0, "after_masks": False, "rank_by": "projected",
-                                  "task": "smooth",
+                                  "task": "smooth", "heights": False,
                                   "candidates": {"nudges": 0}},
                    "physics": {"friction_cone": "pyramidal", "impratio": 1.0}}
 

@@ -50,6 +50,7 @@ from drivers.types import PullAction
 from mock_hardware.cell import SimulationError
 from mock_hardware.drivers import MockCamera
 from mock_hardware.garments import CATEGORIES
+from calibration.plane import height_map
 from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
@@ -81,6 +82,7 @@ class ExpertDataConfig:
     # before Dec 18). Every pull is labelled with both.
     rank_by: str = "in_view"
     task: str = "smooth"  # or "align": the alignment policies roll out and propose, the oracle keeps by IoU
+    heights: bool = False  # keep each state's height map above the table (from the depth image) too
 
     def __post_init__(self) -> None:
         if self.rank_by not in RANKINGS:
@@ -198,8 +200,11 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
                 else:
                     view_before = view_coverage.measure(mask)
                     view_gains = [view_coverage.measure(o.after_mask) - view_before for o in outcomes]
-                records.append(_record(seed, plan, step, frame.rgb, mask, outcomes, view_gains, cell, spec, target,
-                                       scale))
+                record = _record(seed, plan, step, frame.rgb, mask, outcomes, view_gains, cell, spec, target, scale)
+                if config.heights:
+                    record.height = spec.resize_height(height_map(frame.depth_m, frame.intrinsics,
+                                                                  camera.T_base_camera, mapper.plane))
+                records.append(record)
             if step == plan.steps:
                 break
             if plan.rollout == "oracle":
@@ -292,7 +297,7 @@ def generate_expert(out: Path, seeds: Iterable[int], config: ExpertDataConfig, w
     seeds = list(seeds)
     check_split(seeds, "train")
     attrs = store_attrs(config)
-    store = DataStore.create_or_open(out, config.image_height, config.image_width, attrs)
+    store = DataStore.create_or_open(out, config.image_height, config.image_width, attrs, heights=config.heights)
     check_same_generation(out, store.attrs, attrs)
     done = store.scene_seeds() | set(store.attrs.get("empty_seeds", []))
     todo = [s for s in seeds if s not in done]

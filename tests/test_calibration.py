@@ -16,7 +16,7 @@ from calibration.board import BoardSpec, write_board
 from calibration.calibration_file import CALIBRATION_VERSION, CellCalibration
 from calibration.detection import detect_board
 from calibration.hand_eye import calibrate, rotation_angle_deg
-from calibration.plane import TablePlane, depth_to_points, fit_plane
+from calibration.plane import TablePlane, depth_to_points, fit_plane, height_map
 from calibration.table_mapping import pixel_to_plane, table_to_pixel
 from calibration.verify import grid_pixels, verify_sim
 from calibration.wizard import ScriptedIO, WizardConfig, run_wizard
@@ -252,6 +252,25 @@ def test_depth_points_of_the_simulated_table_lie_on_it(tilted_cell):
     _, depth = tilted_cell.render()
     points = depth_to_points(depth, tilted_cell.intrinsics(), tilted_cell.config.T_base_camera_truth())
     assert np.abs(points[:, 2]).max() < 0.001
+
+
+def test_a_height_map_reads_how_high_each_pixel_stands_above_the_table(tilted_cell):
+    tilted_cell.hide_board()
+    _, depth = tilted_cell.render()
+    table = height_map(depth, tilted_cell.intrinsics(), tilted_cell.config.T_base_camera_truth())
+    assert np.abs(table).max() < 0.001  # the tilted camera's bare table is flat
+    # Looking straight down from 1.25 m at a table 3 cm up: a 5 cm block on it, and a hole in the depth.
+    intr = CameraIntrinsics(64, 48, 60, 60, 32, 24)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = 1.28
+    depth = np.full((48, 64), 1.25, np.float32)
+    depth[10:20, 30:40] = 1.20
+    depth[40:, :5] = 0.0
+    heights = height_map(depth, intr, T, TablePlane.horizontal(0.03))
+    assert heights[15, 35] == pytest.approx(0.05, abs=1e-5)
+    assert np.abs(heights[30:40, :]).max() < 1e-5
+    assert (heights[40:, :5] == 0).all()
 
 
 def test_pixel_table_round_trip_with_lens_distortion():

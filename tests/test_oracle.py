@@ -3,6 +3,7 @@
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -172,6 +173,23 @@ def test_expert_data_labels_every_oracle_state_and_resumes_without_repeating(tmp
     with pytest.raises(ConfigError, match="resume it with the same options"):
         generate_expert(tmp_path / "s", [oracle_seed], replace(config, oracle_fraction=0.4))
     assert DataStore.open(tmp_path / "s").format_version == 2
+
+
+def test_an_expert_store_can_keep_each_states_height_map_and_resumes_only_alike(tmp_path):
+    config = ExpertDataConfig(candidates=SMALL, heights=True)
+    seed = _seed_with(config, "action_field", 0)
+    store = generate_expert(tmp_path / "s", [seed], config)
+    scenes = store.read_scenes()
+    height, mask = scenes["height"][0], scenes["mask"][0]
+    assert height.shape == mask.shape == store.image_shape
+    # The crumpled garment stands off the table, layers on layers; the bare table reads zero.
+    assert np.median(height[mask]) > 0.005 and height[mask].max() > 0.02
+    assert np.abs(height[~mask & ~cv2.dilate(mask.astype(np.uint8), np.ones((5, 5))).astype(bool)]).max() < 0.002
+    with pytest.raises(ConfigError, match="keeps height maps; resume it with --heights"):
+        generate_expert(tmp_path / "s", [seed + 1], replace(config, heights=False))
+    generate_expert(tmp_path / "plain", [seed], replace(config, heights=False))
+    with pytest.raises(ConfigError, match="has no height maps; resume it without --heights"):
+        generate_expert(tmp_path / "plain", [seed + 1], config)
 
 
 def test_a_store_made_before_the_cell_named_its_friction_cone_resumes_on_todays_cell():
