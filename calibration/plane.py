@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -44,15 +45,30 @@ def height_map(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera:
     """(H, W) float32: each pixel's height above the table plane in metres (0 where the depth has a hole).
 
     What the cloth's layers and folds look like to a camera looking down: the colour image shows them only
-    through shading.
+    through shading. A pixel's point is depth times its ray, so its height is depth times the ray's rise
+    towards the plane's normal plus the camera's own height: one multiply-add a pixel.
     """
-    v, u = np.mgrid[0 : depth_m.shape[0], 0 : depth_m.shape[1]]
-    z = depth_m.astype(np.float64)
-    valid = np.isfinite(z) & (z > 0)
-    points = _back_project(u[valid], v[valid], z[valid], intrinsics, T_base_camera)
-    heights = np.zeros(depth_m.shape, np.float32)
-    heights[valid] = points @ np.asarray(plane.normal, float) - plane.offset_m
-    return heights
+    x, y = _normalised_pixel_grid(intrinsics)
+    normal = np.asarray(plane.normal, float)
+    rise = T_base_camera[:3, :3].T @ normal  # the normal in the camera frame
+    per_metre = (rise[0] * x + rise[1] * y + rise[2]).astype(np.float32)
+    camera_height = np.float32(normal @ T_base_camera[:3, 3] - plane.offset_m)
+    depth = np.asarray(depth_m, np.float32)
+    valid = np.isfinite(depth) & (depth > 0)
+    return np.where(valid, depth * per_metre + camera_height, np.float32(0.0)).astype(np.float32)
+
+
+@lru_cache(maxsize=4)
+def _normalised_pixel_grid(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Every pixel's ray (x, y, 1) in the camera frame, distortion removed; a camera keeps its intrinsics."""
+    v, u = np.mgrid[0 : intrinsics.height, 0 : intrinsics.width]
+    if intrinsics.distortion and any(intrinsics.distortion):
+        import cv2
+
+        pts = cv2.undistortPoints(np.column_stack([u.ravel(), v.ravel()]).astype(np.float64).reshape(-1, 1, 2),
+                                  intrinsics.matrix, np.asarray(intrinsics.distortion)).reshape(-1, 2)
+        return pts[:, 0].reshape(u.shape), pts[:, 1].reshape(u.shape)
+    return (u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy
 
 
 def _back_project(u: np.ndarray, v: np.ndarray, z: np.ndarray, intrinsics: CameraIntrinsics,

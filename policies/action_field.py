@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import torch
 
+from calibration.plane import TablePlane, height_map
 from drivers.errors import PolicyError
 from drivers.types import Frame, PullAction
 from policies.base import ActionField, PolicyDecision, check_length_scale, top_k_in_mask
@@ -28,7 +29,7 @@ from policies.checkpoint import load_checkpoint
 from policies.geometry import PolicyImageSpec
 from policies.inference import make_runner
 from policies.registry import policy_kind
-from policies.network import ActionFieldNet, fold_batch_norm
+from policies.network import ActionFieldNet, fold_batch_norm, height_channel
 
 DEFAULT_CHECKPOINT = policy_kind("action_field").default_checkpoint
 
@@ -47,6 +48,9 @@ class ActionFieldPolicy:
         # A target-conditioned network (alignment to any target) takes the target mask as a fourth channel.
         self.conditioned = net.config.target_input
         self.target: np.ndarray | None = None  # at the policy's resolution
+        # A model that reads the cloth's height needs the table, where the camera's depth is measured from.
+        self.reads_height = net.config.height_input
+        self.table: tuple[np.ndarray, TablePlane] | None = None
         self.mirror_average = mirror_average
         # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
         self.length_scale = check_length_scale(length_scale)
@@ -79,10 +83,27 @@ class ActionFieldPolicy:
         """The alignment target, a mask of the frame's size; a fixed-target network keeps it and is not told."""
         self.target = self.spec.resize_mask(np.asarray(target_mask, bool))
 
-    def network_input(self, rgb: np.ndarray) -> np.ndarray:
-        """(1, 3, H, W) uint8: the image at the network's resolution; (1, 4, H, W) with the target mask (0 or
-        255) last for a target-conditioned network."""
+    def set_table(self, T_base_camera: np.ndarray, plane: TablePlane) -> None:
+        """The camera's pose and the table plane (base frame): what the cloth's height is measured from."""
+        self.table = (np.asarray(T_base_camera, float), plane)
+
+    def height_of(self, frame: Frame) -> np.ndarray | None:
+        """The cloth's height above the table at the policy's resolution, for a model that reads it."""
+        if not self.reads_height:
+            return None
+        if self.table is None:
+            raise PolicyError("this action field reads the cloth's height above the table: tell it the table "
+                              "(set_table; a trial does it from the cell's calibration)")
+        return self.spec.resize_height(height_map(frame.depth_m, frame.intrinsics, *self.table))
+
+    def network_input(self, rgb: np.ndarray, height_m: np.ndarray | None = None) -> np.ndarray:
+        """(1, C, H, W) uint8: the image at the network's resolution, then for a model that reads them the
+        height channel (from ``height_m``, metres above the table) and the target mask (0 or 255)."""
         image = self.spec.resize_rgb(rgb)
+        if self.reads_height:
+            if height_m is None:
+                raise PolicyError("this action field reads the cloth's height: give it the frame's height map")
+            image = np.concatenate([image, height_channel(self.spec.resize_height(height_m))[..., None]], axis=-1)
         if self.conditioned:
             if self.target is None:
                 raise PolicyError("this action field aligns to a target it is given (a target-conditioned model): "
@@ -90,15 +111,15 @@ class ActionFieldPolicy:
             image = np.concatenate([image, (self.target * 255).astype(np.uint8)[..., None]], axis=-1)
         return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
 
-    def maps(self, rgb: np.ndarray) -> dict[str, np.ndarray]:
+    def maps(self, rgb: np.ndarray, height_m: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The maps at the policy's resolution (mirror-averaged unless turned off)."""
-        return {k: v[0] for k, v in self.runner(self.network_input(rgb)).items()}
+        return {k: v[0] for k, v in self.runner(self.network_input(rgb, height_m)).items()}
 
     def act(self, frame: Frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
         t0 = time.perf_counter()
         if not mask.any():
             raise PolicyError("the garment mask is empty: no garment in view, nothing to pull")
-        maps = self.maps(frame.rgb)
+        maps = self.maps(frame.rgb, self.height_of(frame))
         if self.length_scale != 1.0:
             lo, hi = self.spec.d_range_px
             maps["distance_px"] = np.clip(maps["distance_px"] * self.length_scale, lo, hi)

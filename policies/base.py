@@ -43,6 +43,14 @@ class Policy(Protocol):
         ...
 
 
+def tell_table(policy: object, T_base_camera: np.ndarray, plane) -> None:
+    """Tell a policy that reads the cloth's height (from the depth image) where the table is; the others do not
+    ask (``plane``: a calibration.plane.TablePlane in the base frame)."""
+    set_table = getattr(policy, "set_table", None)
+    if set_table is not None:
+        set_table(T_base_camera, plane)
+
+
 def check_length_scale(scale: float) -> float:
     """A pull-length factor of a policy, checked."""
     if not 0.25 <= scale <= 4.0:

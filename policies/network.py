@@ -12,6 +12,7 @@ import copy
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -21,6 +22,10 @@ from policies.geometry import D_OFFSET, D_SCALE, PAPER_D_B_PX, REFERENCE_WIDTH_P
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+# The height channel: the cloth's height above the table in steps of half a millimetre (a layer is about 1 mm),
+# saturating at 12.75 cm; the network reads 2 cm as 1.
+HEIGHT_INPUT_UNIT_M = 0.0005
+HEIGHT_INPUT_SPAN_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -39,8 +44,10 @@ class NetworkConfig:
     d_b_px: float | None = None  # None: the paper's 10 px scaled to the width
     d_scale: float = D_SCALE
     d_offset: float = D_OFFSET
-    # Alignment to any target: the target mask is a fourth input channel (0 or 255 beside the image's RGB).
+    # Alignment to any target: the target mask is an input channel (0 or 255), after the image's RGB.
     target_input: bool = False
+    # The cloth's height above the table (from the depth image; height_channel) as an input channel after RGB.
+    height_input: bool = False
 
     def __post_init__(self) -> None:
         # A decoder of other length would silently drop skips (zip stops at the shorter).
@@ -50,7 +57,7 @@ class NetworkConfig:
 
     @property
     def in_channels(self) -> int:
-        return 4 if self.target_input else 3
+        return 3 + int(self.height_input) + int(self.target_input)
 
     @property
     def d_base_px(self) -> float:
@@ -216,17 +223,26 @@ class ActionFieldNet(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, rgb_uint8: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``rgb_uint8``: (B, 3, H, W) values 0..255 (uint8 or float); with ``target_input`` (B, 4, H, W),
-        the target mask (0 or 255) last."""
-        x = rgb_uint8.float() / 255.0
+        """``rgb_uint8``: (B, C, H, W) values 0..255 (uint8 or float): RGB, then the height channel with
+        ``height_input``, then the target mask (0 or 255) with ``target_input``."""
+        x = rgb_uint8.float()
+        parts = [(x[:, :3] / 255.0 - self.mean) / self.std]
+        channel = 3
+        if self.config.height_input:
+            parts.append(x[:, channel : channel + 1] * (HEIGHT_INPUT_UNIT_M / HEIGHT_INPUT_SPAN_M))
+            channel += 1
         if self.config.target_input:
-            x = torch.cat([(x[:, :3] - self.mean) / self.std, x[:, 3:] * 2.0 - 1.0], dim=1)
-        else:
-            x = (x - self.mean) / self.std
+            parts.append(x[:, channel : channel + 1] / 255.0 * 2.0 - 1.0)
+        x = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
         feats = self.encoder(x)
         h = self.decoder(feats, x)
         sin, cos = self.angle_head(h)
         return {"score": self.score_head(h), "sin": sin, "cos": cos, "distance_px": self.distance_head(h)}
+
+
+def height_channel(height_m: np.ndarray) -> np.ndarray:
+    """The network's height channel (uint8, any shape) from heights above the table in metres."""
+    return np.clip(np.round(np.asarray(height_m, np.float32) / HEIGHT_INPUT_UNIT_M), 0, 255).astype(np.uint8)
 
 
 def with_target_input(net: ActionFieldNet) -> ActionFieldNet:
@@ -235,12 +251,25 @@ def with_target_input(net: ActionFieldNet) -> ActionFieldNet:
     Training from a smoothing or fixed-target model then starts from what it knows and learns the
     target's part from nothing.
     """
-    if net.config.target_input:
+    return _with_input(net, target_input=True)
+
+
+def with_height_input(net: ActionFieldNet) -> ActionFieldNet:
+    """A copy of ``net`` that also reads the height channel: the same function of the image at first, the
+    height channel's weights zero."""
+    if net.config.target_input and not net.config.height_input:
+        raise ConfigError("a target-conditioned model cannot gain a height channel: its target channel comes last")
+    return _with_input(net, height_input=True)
+
+
+def _with_input(net: ActionFieldNet, **flags: bool) -> ActionFieldNet:
+    """``net`` with the input channels ``flags`` turns on, appended after its own with zero weights."""
+    config = replace(net.config, **flags)
+    if config == net.config:
         return copy.deepcopy(net)
-    out = ActionFieldNet(replace(net.config, target_input=True))
-    state = net.state_dict()
+    out = ActionFieldNet(config)
     own = out.state_dict()
-    for key, value in state.items():
+    for key, value in net.state_dict().items():
         if own[key].shape != value.shape:  # the first convolution and the decoder's last skip gain a channel
             widened = torch.zeros_like(own[key])
             widened[:, : value.shape[1]] = value

@@ -20,7 +20,7 @@ from drivers.errors import ConfigError
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
-from policies.network import NetworkConfig, load_backbone_weights, with_target_input
+from policies.network import NetworkConfig, load_backbone_weights, with_height_input, with_target_input
 from policies.ranking import random_target_ranking, ranking
 from policies.registry import network_class, network_spec
 from policies.spatial_action_map import StackConfig, spatial_action_map_loss
@@ -179,13 +179,19 @@ def train(
                                   "from one of the checkpoints it was made of")
             progress(f"starting from the weights of {init_from}")
         else:
-            net = kind(network or NetworkConfig.from_dict({**config.network, "width": w, "height": h}))
+            net = kind(network or NetworkConfig.from_dict({**config.network, "width": w, "height": h,
+                                                           "height_input": config.height_input}))
         if backbone_weights is not None:
             keys = load_backbone_weights(net, backbone_weights)
             progress(f"loaded {len(keys)} backbone tensors from {backbone_weights}")
         if config.conditioned and not net.config.target_input:
             net = with_target_input(net)  # the target channel's weights start at zero
+        if config.height_input and not net.config.height_input:
+            net = with_height_input(net)  # so do the height channel's
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    if getattr(net.config, "height_input", False) != config.height_input:
+        raise ConfigError(f"the network {'reads' if config.height_input is False else 'does not read'} the height "
+                          f"channel; train it {'with' if config.height_input is False else 'without'} --height-input")
     data = TrainingData(stores, config, target_provider, target_bank)
     net.to(_device())
     if resuming and "optimizer" in payload:

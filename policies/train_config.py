@@ -78,6 +78,9 @@ class TrainConfig:
     # area). The IoU change is zero for most pulls of a crumple that does not yet overlap its target, and
     # flattening pays in IoU only pulls later; 0: the IoU change alone (the paper's label).
     coverage_weight: float = 0.0
+    # The action field also reads the cloth's height above the table (policies/network.height_channel) from
+    # stores that keep height maps; a model started from one without the channel gets it with zero weights.
+    height_input: bool = False
 
     def __post_init__(self) -> None:
         if self.label_baseline not in ("none", "state"):
@@ -94,6 +97,9 @@ class TrainConfig:
                               "the coverage the camera sees, or the projected area), or iou_delta (alignment)")
         if self.conditioned and (self.label != "iou_delta" or self.model != "action_field"):
             raise ConfigError("a target-conditioned model is an action field trained for alignment (label iou_delta)")
+        if self.height_input and (self.model != "action_field" or self.conditioned):
+            raise ConfigError("height_input is for the action field of one target or of smoothing, not for "
+                              f"{'a target-conditioned model' if self.conditioned else self.model}")
         if self.target_variants < 1:
             raise ConfigError(f"target_variants {self.target_variants} must be at least 1 (the paper's pose)")
 

@@ -12,6 +12,7 @@ import torch
 
 from drivers.errors import ConfigError
 from policies.augment import augment, mirror_top_bottom
+from policies.network import height_channel
 from policies.store import DataStore
 from policies.train_config import PruneConfig, TrainConfig
 
@@ -127,8 +128,14 @@ class TrainingData:
         if config.conditioned and target_bank is None:
             raise ConfigError("a target-conditioned model needs its training targets drawn from the scenes' seeds: "
                               "train it with `robot-app train --conditioned`")
+        if config.height_input and not all(s.has_heights for s in stores):
+            lacking = ", ".join(str(s.path) for s in stores if not s.has_heights)
+            raise ConfigError(f"a model that reads the cloth's height trains on stores that keep height maps; {lacking} "
+                              "has none: generate with `robot-app data expert --heights`, or train without --height-input")
         scenes, samples = read_stores(stores, target_provider if config.loss.lambda_s > 0 else None)
-        self.rgb = scenes["rgb"]
+        # The network's input image: RGB, and the height channel for a model that reads it.
+        self.rgb = (np.concatenate([scenes["rgb"], height_channel(scenes["height"])[..., None]], axis=-1)
+                    if config.height_input else scenes["rgb"])
         self.mask = scenes["mask"]
         self.target = scenes.get("target")  # (S, H, W) bool, or None
         self.scene_seed = scenes["seed"]
@@ -237,7 +244,7 @@ class TrainingData:
                 target = target[::-1] if target is not None else None
         else:
             rgb, mask, action = augment(rgb, mask, action, rng, rotations)
-        rgb = colour_jitter(rgb[None], rng)[0]
+        rgb = np.concatenate([colour_jitter(rgb[None, ..., :3], rng)[0], rgb[..., 3:].astype(np.float32)], axis=-1)
         return (np.ascontiguousarray(rgb), np.ascontiguousarray(mask), action,
                 np.ascontiguousarray(target) if target is not None else None)
 

@@ -51,6 +51,7 @@ from mock_hardware.cell import SimulationError
 from mock_hardware.drivers import MockCamera
 from mock_hardware.garments import CATEGORIES
 from calibration.plane import height_map
+from policies.base import tell_table
 from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
 from policies.store import DIFFICULTY_CODES, ROLLOUTS, DataStore, SceneRecord
@@ -169,6 +170,7 @@ def generate_seed(seed: int, config: ExpertDataConfig) -> list[SceneRecord]:
     camera = MockCamera(cell)
     arm = OracleArm(cell)
     mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+    tell_table(field_policy, mapper.T_base_camera, mapper.plane)
     view_coverage = in_view_coverage(cell, camera.ground_truth_mask)
     trier = PullTrier(cell, arm, mapper, config.candidates.press_force_n, view_coverage)
     proposer = Proposer(config.candidates, field_policy, heuristic, camera_d_range_px(cell, spec))

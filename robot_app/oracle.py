@@ -26,7 +26,7 @@ from drivers.errors import CalibrationError, ConfigError, PolicyError, SafetyErr
 from drivers.types import DEFAULT_PRESS_FORCE_N, Frame, PullAction, PullCommand, PullResult
 from mock_hardware.cell import CellSnapshot, SimCell
 from mock_hardware.drivers import MockArm
-from policies.base import Policy, PolicyDecision
+from policies.base import Policy, PolicyDecision, tell_table
 from policies.geometry import PolicyImageSpec
 from policies.store import PROPOSERS
 
@@ -326,6 +326,7 @@ class OracleRequest:
             # The task's own pass: for alignment a fixed-target model runs one image (policies/registry.py).
             field_policy = (make_policy("action_field", checkpoint=weights, task="align") if task == "align"
                             else ActionFieldPolicy.from_checkpoint(weights))
+            tell_table(field_policy, mapper.T_base_camera, mapper.plane)
         else:  # no network for the task: its share goes to the uniform candidates
             config = replace(config, from_action_field=0)
         arm = OracleArm(cell, **arm_options)

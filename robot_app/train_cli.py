@@ -25,6 +25,9 @@ def train_cmd(
     coverage_weight: Annotated[Optional[float], typer.Option(
         min=0.0, help="Override [train] coverage_weight (alignment): add this weight times each pull's coverage change to its IoU label.")] = None,
     model: Annotated[Optional[str], typer.Option(help="action_field (default) or spatial_action_map (the baseline).")] = None,
+    height_input: Annotated[Optional[bool], typer.Option(
+        "--height-input/--no-height-input",
+        help="Override [train] height_input: the action field also reads the cloth's height above the table (stores made with `data expert --heights`).")] = None,
     rotations: Annotated[Optional[bool], typer.Option("--rotations/--no-rotations",
                                                       help="Override [train] rotations (random turns of the scene).")] = None,
     backbone_weights: Annotated[Optional[Path], typer.Option(help="A torchvision resnet18 state dict to start from.")] = None,
@@ -44,6 +47,7 @@ def train_cmd(
     cfg = load_train_config(config, {"epochs": epochs, "batch_size": batch_size, "lr": lr, "threads": threads,
                                      "bf16": bf16, "label": label, "lambda_s": lambda_s,
                                      "lambda_rank": lambda_rank, "coverage_weight": coverage_weight, "model": model,
+                                     "height_input": height_input,
                                      "rotations": rotations, "data_fraction": data_fraction,
                                      "max_seeds": max_seeds, "seed": seed})
     from robot_app.datagen import scene_target_bank, scene_targets

@@ -232,3 +232,66 @@ def test_a_pull_length_scale_lengthens_every_pull_within_the_heads_range_and_is_
         make_policy("random", length_scale=1.4)
     with pytest.raises(ConfigError, match="align"):
         make_policy("heuristic", length_scale=1.4, task="align")
+
+
+def _perturbed(net: ActionFieldNet, seed: int = 0) -> ActionFieldNet:
+    """``net`` with every weight nudged, so that a channel whose weights start at zero starts to count."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=gen))
+    return net.eval()
+
+
+def test_a_height_channel_starts_as_the_same_function_of_the_image_and_then_counts():
+    from policies.network import height_channel, with_height_input, with_target_input
+
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    widened = with_height_input(net).eval()
+    assert widened.config.in_channels == 4 and widened.config.height_input
+    rgb = torch.randint(0, 256, (2, 3, 48, 64), dtype=torch.uint8)
+    high = torch.cat([rgb, torch.full((2, 1, 48, 64), 200, dtype=torch.uint8)], dim=1)
+    low = torch.cat([rgb, torch.zeros((2, 1, 48, 64), dtype=torch.uint8)], dim=1)
+    with torch.no_grad():
+        plain, on_high, on_low = net(rgb), widened(high), widened(low)
+        for key in plain:
+            assert torch.allclose(plain[key], on_high[key], atol=1e-5), key
+        trained = _perturbed(widened)
+        assert not torch.allclose(trained(high)["score"], trained(low)["score"])
+    # Half-millimetre steps, saturating: 1 cm reads 20, 20 cm the top of the scale, below the table 0.
+    assert height_channel(np.array([0.01, 0.2, -0.003])).tolist() == [20, 255, 0]
+    # Height then target: a conditioned model cannot gain a height channel before its target one.
+    both = with_target_input(widened)
+    assert both.config.in_channels == 5
+    with pytest.raises(Exception, match="target-conditioned model cannot gain a height channel"):
+        with_height_input(with_target_input(net))
+
+
+def test_a_policy_that_reads_height_measures_it_from_the_table_it_is_told():
+    from calibration.plane import TablePlane
+    from drivers.types import CameraIntrinsics
+    from policies.network import with_height_input
+
+    net = _perturbed(with_height_input(ActionFieldNet(NetworkConfig(width=64, height=48))))
+    policy = ActionFieldPolicy(net, mirror_average=False)
+    intr = CameraIntrinsics(128, 96, 100, 100, 63.5, 47.5)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking straight down from 1 m
+    T[2, 3] = 1.0
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    mask = np.zeros((96, 128), bool)
+    mask[30:70, 40:90] = True
+    depth = np.ones((96, 128), np.float32)
+    depth[mask] = 0.97  # a 3 cm pile
+    frame = Frame(rgb, depth, intr, 0.0)
+    with pytest.raises(PolicyError, match="tell it the table"):
+        policy.act(frame, mask)
+    policy.set_table(T, TablePlane())
+    assert policy.height_of(frame)[25, 32] == pytest.approx(0.03, abs=1e-4)
+    assert np.abs(policy.height_of(frame)[:10]).max() < 1e-4
+    piled = policy.act(frame, mask).field.score
+    flat = policy.act(Frame(rgb, np.ones_like(depth), intr, 0.0), mask).field.score
+    assert not np.allclose(piled, flat)  # the network reads the pile
+    # The same height map given by hand is what the policy computed from the depth image.
+    by_hand = policy.maps(rgb, np.where(mask, 0.03, 0.0).astype(np.float32))["score"]
+    assert np.allclose(policy.maps(rgb, policy.height_of(frame))["score"], by_hand, atol=1e-4)

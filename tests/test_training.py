@@ -690,3 +690,36 @@ def test_the_train_command_sets_the_ranking_weight_and_refuses_a_negative_one(sy
     assert refused.exit_code != 0
     assert "lambda-rank" in refused.output
     assert not (tmp_path / "negative").exists()
+
+
+def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from_a_plain_one(synthetic_store, tmp_path):
+    from policies.network import height_channel
+
+    rng = np.random.default_rng(3)
+    heights = DataStore.create_or_open(tmp_path / "heights", 96, 128, {"note": "synthetic"}, heights=True)
+    piles = []
+    for seed in range(100, 106):
+        scene = _scene(seed, 10, rng)
+        scene.height = np.where(scene.mask, rng.uniform(0.0, 0.05, scene.mask.shape), 0.0).astype(np.float32)
+        piles.append(scene.height)
+        heights.append_scene(scene)
+    config = TrainConfig(epochs=1, batch_size=8, threads=1, height_input=True)
+    data = TrainingData(DataStore.open(tmp_path / "heights"), config)
+    # The network's input carries the height channel (half-millimetre steps) after the colour image.
+    images = data.network_images(np.arange(6))
+    assert images.shape == (6, 96, 128, 4)
+    assert np.array_equal(images[..., 3], height_channel(np.stack(piles)))
+    batch = data.batch(data.train_idx[:4], np.random.default_rng(0), 1.0)
+    assert batch["rgb"].shape[1] == 4
+    # From the plain synthetic model, the height channel joins with zero weights.
+    plain = train(synthetic_store, tmp_path / "plain", TrainConfig(epochs=1, batch_size=8, threads=1), progress=lambda _: None)
+    tuned = train(tmp_path / "heights", tmp_path / "tuned", config, init_from=plain, progress=lambda _: None)
+    net, _ = load_checkpoint(tuned)
+    assert net.config.height_input and net.config.in_channels == 4
+    with pytest.raises(ConfigError, match="has none: generate with `robot-app data expert --heights`"):
+        train([tmp_path / "heights", synthetic_store], tmp_path / "mixed", config, progress=lambda _: None)
+    with pytest.raises(ConfigError, match="reads the height channel; train it with --height-input"):
+        train(tmp_path / "heights", tmp_path / "again", TrainConfig(epochs=1, batch_size=8, threads=1),
+              init_from=tuned, progress=lambda _: None)
+    with pytest.raises(ConfigError, match="height_input is for the action field"):
+        TrainConfig(height_input=True, model="spatial_action_map")

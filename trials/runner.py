@@ -20,7 +20,7 @@ from calibration.table_mapping import TableMapper
 from drivers.errors import CalibrationError, ForceLimitError, PolicyError, RobotAppError, SafetyError, TrialInterrupted
 from drivers.protocols import Arm, Camera
 from drivers.types import DEFAULT_PRESS_FORCE_N, Frame, PullAction, PullCommand
-from policies.base import Policy, PolicyDecision
+from policies.base import Policy, PolicyDecision, tell_table
 from policies.targets import iou
 from trials.coverage import mask_coverage
 from trials.record import RECORDING_NAME, TrialRecordWriter
@@ -97,6 +97,7 @@ class TrialRunner:
             if set_target is None:
                 raise PolicyError(f"policy {policy.name} cannot align to a target; choose an alignment policy")
             set_target(target_mask)
+        tell_table(policy, mapper.T_base_camera, mapper.plane)
         self._unproductive: list[tuple[float, float]] = []
 
     # --- one observation ---------------------------------------------------------
