@@ -56,6 +56,9 @@ def _training_section(extra: dict, network: dict) -> list[str]:
            f"the masks after its pulls is trained towards the paper's pose and {cfg.get('target_variants', 1) - 1} "
            "random poses it fits at (labels computed from those masks), the others towards the paper's pose"]
           if cfg.get("conditioned") else []),
+        *(["- input: the colour image and the cloth's height above the table (from the depth image, half-millimetre "
+           "steps; the trial measures it from the table plane of the cell's calibration)"]
+          if network.get("height_input") else []),
         f"- epochs: {extra.get('epoch', len(history))}; epoch wall time {seconds:.0f} s ({seconds / 60:.1f} min) in all; "
         f"{cfg.get('threads', '?')} CPU threads in the last session of the run",
         f"- last epoch: train loss {last.get('train_total', float('nan')):.4f}, "

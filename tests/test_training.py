@@ -714,8 +714,12 @@ def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from
     # From the plain synthetic model, the height channel joins with zero weights.
     plain = train(synthetic_store, tmp_path / "plain", TrainConfig(epochs=1, batch_size=8, threads=1), progress=lambda _: None)
     tuned = train(tmp_path / "heights", tmp_path / "tuned", config, init_from=plain, progress=lambda _: None)
-    net, _ = load_checkpoint(tuned)
+    net, payload = load_checkpoint(tuned)
     assert net.config.height_input and net.config.in_channels == 4
+    from policies.model_card import write_model_card
+
+    write_model_card(tmp_path / "card.md", "tuned.pt", payload)
+    assert "the cloth's height above the table" in (tmp_path / "card.md").read_text()
     with pytest.raises(ConfigError, match="has none: generate with `robot-app data expert --heights`"):
         train([tmp_path / "heights", synthetic_store], tmp_path / "mixed", config, progress=lambda _: None)
     with pytest.raises(ConfigError, match="reads the height channel; train it with --height-input"):
