@@ -74,8 +74,9 @@ def height_features(heights: np.ndarray, samples: dict[str, np.ndarray]) -> np.n
     return np.asarray(rows, np.float64)
 
 
-def pick_quality(score: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: np.ndarray) -> tuple[float, float, int]:
-    """(share within 0.01 of the best, mean gain picked, states) when each state of ``rows`` takes its top-scored pull."""
+def picks(score: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each state of ``rows`` (with two pulls or more) takes its top-scored pull: (whether it is within 0.01 of
+    the state's best, the gain it picks), one entry a state in state order."""
     hits, picked = [], []
     for s in np.unique(state[rows]):
         idx = rows[state[rows] == s]
@@ -84,7 +85,20 @@ def pick_quality(score: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: n
         best = idx[np.argmax(score[idx])]
         hits.append(gain[best] >= gain[idx].max() - 0.01)
         picked.append(gain[best])
+    return np.asarray(hits, bool), np.asarray(picked, np.float64)
+
+
+def pick_quality(score: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: np.ndarray) -> tuple[float, float, int]:
+    """(share within 0.01 of the best, mean gain picked, states) when each state of ``rows`` takes its top-scored pull."""
+    hits, picked = picks(score, gain, state, rows)
     return float(np.mean(hits)), float(np.mean(picked)), len(hits)
+
+
+def paired_line(name: str, a: np.ndarray, b: np.ndarray, gain: np.ndarray, state: np.ndarray, rows: np.ndarray) -> str:
+    """The gain picked by ranker ``a`` minus that by ``b``, state by state: mean ± standard error."""
+    diff = picks(a, gain, state, rows)[1] - picks(b, gain, state, rows)[1]
+    se = diff.std(ddof=1) / np.sqrt(len(diff)) if len(diff) > 1 else float("nan")
+    return f"{name}: {diff.mean():+.4f} ± {se:.4f} a state ({len(diff)} states)"
 
 
 def network_scores(checkpoint: Path, rgb: np.ndarray, samples: dict[str, np.ndarray]) -> np.ndarray:
@@ -154,6 +168,14 @@ def main() -> None:
     mean = [np.mean([gain[rows[state[rows] == s]].mean() for s in np.unique(state[rows])]) for _, rows in sets]
     lines.append("| the state's best (an oracle) | " + " | ".join(f"100% / {b:+.4f}" for b in best) + " |")
     lines.append("| the state's mean | " + " | ".join(f"— / {m:+.4f}" for m in mean) + " |")
+    comparisons = [("boosting (all features and the heights)", "boosting (all features)"),
+                   ("height_at_start", "outwardness"), ("height_at_start", "heuristic_score"),
+                   ("boosting (all features)", "outwardness")]
+    comparisons = [(a, b) for a, b in comparisons if a in rankers and b in rankers]
+    if comparisons:
+        lines += ["", "Paired, the gain one ranker picks minus another's (among all pulls):", ""]
+        lines += [f"- {paired_line(f'{a} against {b}', rankers[a], rankers[b], gain, state, sets[0][1])}"
+                  for a, b in comparisons]
     lines += ["", "Uniform pulls of all states (their length drawn at random) that point outward (outwardness > 0.9), "
               "by length in garment radii:", "", "| length | pulls | mean gain ± s.e. |", "| --- | --- | --- |"]
     length = X[:, FEATURES.index("length")]
