@@ -189,9 +189,10 @@ def train(
         if config.height_input and not net.config.height_input:
             net = with_height_input(net)  # so do the height channel's
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    if getattr(net.config, "height_input", False) != config.height_input:
-        raise ConfigError(f"the network {'reads' if config.height_input is False else 'does not read'} the height "
-                          f"channel; train it {'with' if config.height_input is False else 'without'} --height-input")
+    reads_height = getattr(net.config, "height_input", False)  # the spatial action map's config has no such key
+    if reads_height != config.height_input:
+        raise ConfigError(f"the network {'reads' if reads_height else 'does not read'} the height channel; train it "
+                          f"{'with' if reads_height else 'without'} --height-input")
     data = TrainingData(stores, config, target_provider, target_bank)
     net.to(_device())
     if resuming and "optimizer" in payload:
