@@ -172,9 +172,9 @@ def main() -> None:
                    ("height_at_start", "outwardness"), ("height_at_start", "heuristic_score"),
                    ("boosting (all features)", "outwardness")]
     comparisons = [(a, b) for a, b in comparisons if a in rankers and b in rankers]
-    if comparisons:
-        lines += ["", "Paired, the gain one ranker picks minus another's (among all pulls):", ""]
-        lines += [f"- {paired_line(f'{a} against {b}', rankers[a], rankers[b], gain, state, sets[0][1])}"
+    for set_name, rows in sets if comparisons else ():
+        lines += ["", f"Paired, the gain one ranker picks minus another's (among {set_name}):", ""]
+        lines += [f"- {paired_line(f'{a} against {b}', rankers[a], rankers[b], gain, state, rows)}"
                   for a, b in comparisons]
     lines += ["", "Uniform pulls of all states (their length drawn at random) that point outward (outwardness > 0.9), "
               "by length in garment radii:", "", "| length | pulls | mean gain ± s.e. |", "| --- | --- | --- |"]
