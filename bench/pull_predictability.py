@@ -42,18 +42,24 @@ def pull_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray])
         depth = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
         per_scene.append((mask, ys.mean(), xs.mean(), np.sqrt(mask.sum() / np.pi), depth,
                           heuristic.act(None, mask).field.score, rgb.astype(np.float32).mean(-1)))
-    t = np.linspace(0.0, 1.0, 12)
     rows = []
     for scene, (x0, y0, theta, d) in zip(samples["scene"], samples["action"]):
         mask, cy, cx, radius, depth, h_score, gray = per_scene[int(scene)]
-        c, r = int(np.clip(round(x0), 0, w - 1)), int(np.clip(round(y0), 0, h - 1))
+        c, r, path_c, path_r = _pull_pixels(x0, y0, theta, d, w, h)
         vx, vy = x0 - cx, y0 - cy
-        path_c = np.clip(np.round(x0 + t * d * np.cos(theta)).astype(int), 0, w - 1)
-        path_r = np.clip(np.round(y0 + t * d * np.sin(theta)).astype(int), 0, h - 1)
         rows.append([np.hypot(vx, vy) / radius, (np.cos(theta) * vx + np.sin(theta) * vy) / max(np.hypot(vx, vy), 1e-6),
                      d / radius, depth[r, c] / radius, h_score[r, c], float(mask[path_r[-1], path_c[-1]]),
                      float(mask[path_r, path_c].mean()), gray[r, c] / 255.0])
     return np.asarray(rows, np.float64)
+
+
+def _pull_pixels(x0: float, y0: float, theta: float, d: float, w: int, h: int
+                 ) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """A pull's start pixel (column, row) and 12 pixels along its path, start to end, inside the image."""
+    t = np.linspace(0.0, 1.0, 12)
+    path_c = np.clip(np.round(x0 + t * d * np.cos(theta)).astype(int), 0, w - 1)
+    path_r = np.clip(np.round(y0 + t * d * np.sin(theta)).astype(int), 0, h - 1)
+    return int(np.clip(round(x0), 0, w - 1)), int(np.clip(round(y0), 0, h - 1)), path_c, path_r
 
 
 def height_features(heights: np.ndarray, samples: dict[str, np.ndarray]) -> np.ndarray:
@@ -61,15 +67,13 @@ def height_features(heights: np.ndarray, samples: dict[str, np.ndarray]) -> np.n
     two pixels of it (folds and edges of layers), the highest point the tip's path crosses, and under the end."""
     h, w = heights.shape[1:]
     kernel = np.ones((5, 5), np.uint8)
-    local = [(cv2.blur(m, (3, 3)), cv2.dilate(m, kernel) - cv2.erode(m, kernel)) for m in heights * 1000.0]
-    t = np.linspace(0.0, 1.0, 12)
+    millimetres = heights * 1000.0
+    local = [(cv2.blur(m, (3, 3)), cv2.dilate(m, kernel) - cv2.erode(m, kernel)) for m in millimetres]
     rows = []
     for scene, (x0, y0, theta, d) in zip(samples["scene"], samples["action"]):
-        mm = heights[int(scene)] * 1000.0
+        mm = millimetres[int(scene)]
         mean3, spread = local[int(scene)]
-        c, r = int(np.clip(round(x0), 0, w - 1)), int(np.clip(round(y0), 0, h - 1))
-        path_c = np.clip(np.round(x0 + t * d * np.cos(theta)).astype(int), 0, w - 1)
-        path_r = np.clip(np.round(y0 + t * d * np.sin(theta)).astype(int), 0, h - 1)
+        c, r, path_c, path_r = _pull_pixels(x0, y0, theta, d, w, h)
         rows.append([mean3[r, c], spread[r, c], mm[path_r, path_c].max(), mm[path_r[-1], path_c[-1]]])
     return np.asarray(rows, np.float64)
 

@@ -34,10 +34,12 @@ class TablePlane:
 def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
                     stride: int = 4) -> np.ndarray:
     """Back-project every ``stride``-th valid depth pixel into the base frame (N, 3)."""
-    v, u = np.mgrid[0 : depth_m.shape[0] : stride, 0 : depth_m.shape[1] : stride]
-    z = depth_m[v, u]
+    x, y = (g[::stride, ::stride] for g in _normalised_pixel_grid(intrinsics))
+    z = depth_m[::stride, ::stride]
     valid = np.isfinite(z) & (z > 0)
-    return _back_project(u[valid], v[valid], z[valid], intrinsics, T_base_camera)
+    x, y, z = x[valid], y[valid], z[valid]
+    points_camera = np.column_stack([x * z, y * z, z])
+    return points_camera @ T_base_camera[:3, :3].T + T_base_camera[:3, 3]
 
 
 def height_map(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_base_camera: np.ndarray,
@@ -69,20 +71,6 @@ def _normalised_pixel_grid(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np
                                   intrinsics.matrix, np.asarray(intrinsics.distortion)).reshape(-1, 2)
         return pts[:, 0].reshape(u.shape), pts[:, 1].reshape(u.shape)
     return (u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy
-
-
-def _back_project(u: np.ndarray, v: np.ndarray, z: np.ndarray, intrinsics: CameraIntrinsics,
-                  T_base_camera: np.ndarray) -> np.ndarray:
-    if intrinsics.distortion and any(intrinsics.distortion):
-        import cv2
-
-        pts = cv2.undistortPoints(np.column_stack([u, v]).astype(np.float64).reshape(-1, 1, 2),
-                                  intrinsics.matrix, np.asarray(intrinsics.distortion)).reshape(-1, 2)
-        x, y = pts[:, 0], pts[:, 1]
-    else:
-        x, y = (u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy
-    points_camera = np.column_stack([x * z, y * z, z])
-    return points_camera @ T_base_camera[:3, :3].T + T_base_camera[:3, 3]
 
 
 def fit_plane(points: np.ndarray, inlier_m: float = 0.005, iterations: int = 200, seed: int = 0) -> TablePlane:

@@ -44,13 +44,13 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.plane import height_map
 from calibration.table_mapping import TableMapper
 from drivers.errors import ConfigError, SafetyError
 from drivers.types import PullAction
 from mock_hardware.cell import SimulationError
 from mock_hardware.drivers import MockCamera
 from mock_hardware.garments import CATEGORIES
-from calibration.plane import height_map
 from policies.base import tell_table
 from policies.geometry import PolicyImageSpec
 from policies.splits import check_split
