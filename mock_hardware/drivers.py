@@ -11,18 +11,27 @@ from drivers.errors import SafetyError
 from drivers.types import CameraIntrinsics, Frame, PullCommand, PullResult
 from drivers.workspace import Workspace, longest_slide_inside, shortened_note
 from mock_hardware.cell import SimCell, SimulationError
+from mock_hardware.depth_noise import DepthNoise
 from mock_hardware.pull import SimPullConfig, sim_pull
 from mock_hardware.render import CellRenderer
 
 
 class MockCamera(ConnectedInWith):
-    """The cell's overhead camera. The robot base frame is the world frame."""
+    """The cell's overhead camera. The robot base frame is the world frame.
+
+    Its depth is exact unless ``depth_noise`` gives it a stereo camera's error;
+    the empty-table background is then the median of ``background_frames``
+    captures, as ``robot-app camera background`` takes on the real camera.
+    """
 
     serial = "sim"
 
-    def __init__(self, cell: SimCell) -> None:
+    def __init__(self, cell: SimCell, depth_noise: DepthNoise | None = None, background_frames: int = 15) -> None:
         self.cell = cell
+        self.depth_noise = depth_noise
+        self.background_frames = background_frames
         self._renderer: CellRenderer | None = None
+        self._noisy_frames = 0
 
     def connect(self) -> None:
         if self._renderer is None:
@@ -44,13 +53,25 @@ class MockCamera(ConnectedInWith):
     def capture(self) -> Frame:
         self.connect()
         assert self._renderer is not None
-        return self._renderer.frame()
+        frame = self._renderer.frame()
+        if self.depth_noise is None:
+            return frame
+        return replace(frame, depth_m=self._noisy(frame.depth_m))
 
     def capture_background(self) -> Frame:
         """The empty table: the same view with the garment not drawn."""
         self.connect()
         assert self._renderer is not None
-        return self._renderer.frame(hide_garment=True)
+        frame = self._renderer.frame(hide_garment=True)
+        if self.depth_noise is None:
+            return frame
+        shots = np.stack([self._noisy(frame.depth_m) for _ in range(max(1, self.background_frames))])
+        return replace(frame, depth_m=np.median(shots, axis=0).astype(np.float32))
+
+    def _noisy(self, depth_m: np.ndarray) -> np.ndarray:
+        assert self.depth_noise is not None
+        self._noisy_frames += 1  # each capture its own error, the same sequence every run
+        return self.depth_noise.apply(depth_m, self._noisy_frames)
 
     def ground_truth_mask(self) -> np.ndarray:
         """The simulator's own garment mask (for checking segmentation)."""

@@ -44,6 +44,9 @@ def eval_cmd(
     physics: Annotated[str, typer.Option(
         help="Changes to the simulated cell's physics, e.g. 'friction_cone=elliptic impratio=10' "
              "(docs/simulation.md); results then describe that cell, not today's.")] = "",
+    depth_noise_mm: Annotated[float, typer.Option(
+        help="The simulated camera's RMS depth error at the table, mm, as a stereo camera's (a RealSense at "
+             "1.25 m: 3-6 mm unfiltered); 0: exact depth.")] = 0.0,
     targets: Annotated[str, typer.Option(help="--task align: paper (the paper's pose) or random (a pose per scene, drawn from its seed; the action field then needs a target-conditioned model, policies/checkpoints/action_field_align_any.pt by default).")] = "paper",
 ) -> None:
     """Run policies on the same seeded scenes; write Markdown, CSV, JSON and a coverage plot."""
@@ -80,7 +83,7 @@ def eval_cmd(
         checkpoint=str(checkpoint) if checkpoint else None,
         sam_checkpoint=str(sam_checkpoint) if sam_checkpoint else None, workers=workers,
         backend=resolve_backend(backend), pull_length_scale=pull_length_scale, targets=targets,
-        physics_changes=physics,
+        physics_changes=physics, depth_noise_mm=depth_noise_mm,
     )
     if pull_length_scale != 1.0 and align:
         raise ConfigError("--pull-length-scale is for smoothing; alignment pulls are as long as the target asks")

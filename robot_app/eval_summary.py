@@ -117,6 +117,9 @@ def markdown_table(summaries: list[CellSummary], config: EvalConfig) -> str:
                  f"Coverage from the runner's segmented image; ± is the standard error.")
     if config.physics_changes:
         lines.append(f"On a cell with other physics than today's: {config.physics_changes}.")
+    if config.depth_noise_mm:
+        lines.append(f"The simulated camera's depth erred {config.depth_noise_mm:g} mm RMS at the table "
+                     "(mock_hardware/depth_noise.py); its depth is otherwise exact.")
     return "\n".join(lines)
 
 

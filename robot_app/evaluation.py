@@ -63,6 +63,8 @@ class EvalConfig:
     # Changes to today's physics, "KEY=VALUE ..." (mock_hardware/physics.py physics_with), to see what another
     # cell would give; "" is today's cell, the one every store and table is made on.
     physics_changes: str = ""
+    # The simulated camera's RMS depth error at the table, mm (mock_hardware/depth_noise.py); 0: exact depth.
+    depth_noise_mm: float = 0.0
     # Users' outline files, each evaluated as a category of its own named by the file's stem: name -> path,
     # and name -> the sha256 of the file (a folder resumes an outline only with the same content).
     garment_files: dict[str, str] = field(default_factory=dict)
@@ -77,6 +79,8 @@ class EvalConfig:
             self.physics()
         except ValueError as exc:
             raise ConfigError(f"--physics: {exc}") from None
+        if not 0 <= self.depth_noise_mm <= 20:
+            raise ConfigError(f"--depth-noise-mm must be 0-20 (a RealSense at 1.25 m errs 3-6 mm), not {self.depth_noise_mm}")
 
     def physics(self) -> CellPhysics:
         return physics_with(self.physics_changes.split())
@@ -132,10 +136,10 @@ _POLICIES: dict[tuple, object] = {}
 
 # Settings that change a trial's outcome; a folder resumes only with the same ones.
 _OUTCOME_KEYS = ("max_actions", "plateau_actions", "plateau_epsilon", "repeat_radius_px", "vertices",
-                 "physics_version", "backend", "task", "pull_length_scale", "targets", "physics_changes")
+                 "physics_version", "backend", "task", "pull_length_scale", "targets", "physics_changes", "depth_noise_mm")
 # What a folder written before a key existed was run with.
 _BEFORE_THE_KEY = {"repeat_radius_px": 0.0, "backend": "torch", "task": "smooth", "pull_length_scale": 1.0,
-                   "targets": "paper", "physics_changes": ""}
+                   "targets": "paper", "physics_changes": "", "depth_noise_mm": 0.0}
 
 
 def recorded_setting(before: dict, key: str, config: EvalConfig):
@@ -307,6 +311,7 @@ def run_scene(job: tuple[str, str, int], config: EvalConfig, todo: tuple[str, ..
     cell = make_sim_cell(category, garment_file, difficulty, seed, config.vertices, physics=config.physics())
     start = cell.snapshot()
     setup = SimTrialSetup(garment=category, garment_file=garment_file, difficulty=difficulty, seed=seed, vertices=config.vertices, task=config.task,
+                          depth_noise_mm=config.depth_noise_mm,
                           target_pose=scene_target_pose(cell, seed) if config.targets == "random" else None)
     if config.task == "align":
         stop = StopRule.for_alignment(config.max_actions, config.plateau_epsilon, config.plateau_actions)

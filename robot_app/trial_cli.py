@@ -70,6 +70,7 @@ def run_trial(
     inject: Annotated[Optional[list[str]], typer.Option(help="With --arm ur-sim: a fault during the N-th pull, NAME@N; NAME is protective-stop, force-spike, disconnect or interrupt. Repeatable.")] = None,
     reobserve_after_force_limit: Annotated[bool, typer.Option(help="After a force-limit abort, observe again and go on instead of ending the trial.")] = False,
     pull_length_scale: Annotated[float, typer.Option(help="Smoothing with the action field or the heuristic: their pull lengths times this (0.25-4).", min=0.25, max=4.0)] = 1.0,
+    depth_noise_mm: Annotated[float, typer.Option(help="Simulated cell: the camera's RMS depth error at the table, mm, as a stereo camera's (a RealSense at 1.25 m: 3-6 mm unfiltered); 0: exact depth.", min=0.0, max=20.0)] = 0.0,
 ) -> None:
     """Run a smoothing (or alignment) trial: capture, segment, decide, pull, until plateau or max actions."""
     from robot_app.trial_safety import check_trial_folder, sigterm_raises
@@ -122,7 +123,7 @@ def run_trial(
     chosen = make_policy(policy, seed, checkpoint, backend, task, pull_length_scale)
     if real is None:
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
-                              tuple(inject or ()), task, pose, target_mask)
+                              tuple(inject or ()), task, pose, target_mask, depth_noise_mm)
         runner = sim_trial_runner(setup, chosen, folder, config, typer.echo)
         typer.echo(f"trial on the simulated cell: {garment_file or garment}, {difficulty}, seed {seed}, policy {policy}")
     else:
@@ -132,6 +133,8 @@ def run_trial(
 
         if inject:
             raise ConfigError("--inject works on the simulated cell's UR stand-in only (--cell sim --arm ur-sim)")
+        if depth_noise_mm:
+            raise ConfigError("--depth-noise-mm is the simulated camera's; a real camera brings its own")
         outline = garment_outline(garment, garment_file, None, SimCameraConfig())
         area = flat_area_m2 if flat_area_m2 is not None else outline.area_m2
         target = None

@@ -45,6 +45,8 @@ class SimTrialSetup:
     task: str = "smooth"
     target_pose: TargetPose | None = None
     target_mask_file: Path | None = None
+    # The simulated camera's RMS depth error at the table, millimetres (mock_hardware/depth_noise.py); 0: exact.
+    depth_noise_mm: float = 0.0
 
 
 def default_trial_folder(root: Path, label: str, seed: int) -> Path:
@@ -81,9 +83,11 @@ def sim_trial_runner(setup: SimTrialSetup, policy: Policy, folder: Path, config:
 
 def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, config: TrialConfig, echo=print) -> TrialRunner:
     """A trial on a cell already in its start state (evaluation restores one state for every policy)."""
+    from mock_hardware.depth_noise import DepthNoise
     from mock_hardware.drivers import MockArm, MockCamera
 
-    camera = MockCamera(cell)
+    noise = DepthNoise(setup.depth_noise_mm / 1000, reference_distance_m=cell.camera.height_m, seed=setup.seed)
+    camera = MockCamera(cell, depth_noise=noise if setup.depth_noise_mm > 0 else None)
     camera.connect()
     background = Background.from_frame(camera.capture_background())
     from robot_app.oracle import OracleRequest
@@ -121,6 +125,7 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
         "cell": "sim", "garment": cell.outline.name, "category": cell.outline.category,
         "difficulty": setup.difficulty, "seed": setup.seed, "vertices": len(cell.vertices), "arm_driver": setup.arm,
         "task": setup.task, **target_meta,
+        **({"depth_noise_mm": setup.depth_noise_mm} if setup.depth_noise_mm else {}),
     }
     return TrialRunner(
         camera, arm, policy, lambda frame: segment(frame, background), mapper, flat_area_m2, folder,

@@ -108,6 +108,11 @@ def test_a_folder_of_todays_cell_is_not_topped_up_with_trials_of_other_physics(t
         check_resumable(tmp_path, other, {})
     with pytest.raises(ConfigError, match="--physics: physics change 'tip_fricton=2'"):
         EvalConfig(physics_changes="tip_fricton=2")
+    # Nor with trials of a camera whose depth errs.
+    with pytest.raises(ConfigError, match="depth_noise_mm=0.0, not 2.0"):
+        check_resumable(tmp_path, EvalConfig(policies=("heuristic",), depth_noise_mm=2.0), {})
+    with pytest.raises(ConfigError, match="--depth-noise-mm must be 0-20"):
+        EvalConfig(depth_noise_mm=-1)
 
 
 def test_replace_sets_aside_the_results_of_other_weights_and_keeps_the_rest(tmp_path):

@@ -262,3 +262,13 @@ def test_heuristic_alternatives_lie_apart_so_a_refused_best_falls_through_elsewh
     assert len(pts) == 20 and all(mask[int(y), int(x)] for x, y in pts)
     gaps = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.eye(len(pts)) * 1e9
     assert gaps.min() >= 640 / 40
+
+
+def test_a_trial_on_a_camera_whose_depth_errs_records_it_and_still_measures_coverage(tmp_path):
+    setup = SimTrialSetup(garment="towel", difficulty="easy", seed=3, vertices=200, depth_noise_mm=2.0)
+    runner = sim_trial_runner(setup, HeuristicPolicy(), tmp_path / "noisy", TrialConfig(stop=StopRule(max_actions=1)))
+    assert runner.camera.depth_noise.rms_m == pytest.approx(0.002)
+    assert runner.run().actions == 1
+    record = read_record(tmp_path / "noisy")
+    assert record.start["depth_noise_mm"] == 2.0
+    assert all(abs(s["coverage"] - s["coverage_truth"]) < 0.03 for s in record.steps)
