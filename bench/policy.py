@@ -51,6 +51,12 @@ def matmul_gflops(threads: int, n: int = 1024, repeats: int = 10, dtype: torch.d
     return 2 * n**3 / best / 1e9
 
 
+def network_input_of(policy, frame) -> np.ndarray:
+    """The network's input for ``frame``; a model that reads the cloth's height gets it too."""
+    height = policy.height_of(frame) if hasattr(policy, "height_of") else None
+    return policy.network_input(frame.rgb) if height is None else policy.network_input(frame.rgb, height)
+
+
 def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3) -> DecisionBench:
     times = time_ms(lambda: policy.act(frame, mask, k=20), repeats, warmup)
     flops = None
@@ -58,7 +64,7 @@ def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3
     if net is not None and hasattr(policy, "network_input"):
         # Every image of a decision costs the same: count one, times the images (the spatial
         # action map's whole stack; four for a mirror-averaged action field, mirrored inside its graph).
-        x = torch.as_tensor(np.ascontiguousarray(policy.network_input(frame.rgb)))
+        x = torch.as_tensor(np.ascontiguousarray(network_input_of(policy, frame)))
         flops = network_flops(net, x[:1]) * getattr(policy, "views", len(x))
     return DecisionBench(name, statistics.median(times), float(np.percentile(times, 10)),
                          float(np.percentile(times, 90)), flops)
@@ -66,7 +72,7 @@ def bench_decision(name: str, policy, frame, mask, repeats: int, warmup: int = 3
 
 def network_share_ms(policy, frame, repeats: int) -> float:
     """Median time of the network pass alone in one decision (the rest is pre- and post-processing)."""
-    x = policy.network_input(frame.rgb)
+    x = network_input_of(policy, frame)
     if isinstance(x, torch.Tensor):
         x = x.contiguous().numpy()
     batch = getattr(policy, "batch", len(x))
@@ -89,19 +95,29 @@ class Agreement:
 
 
 def decision_agreement(reference, other, rgb: np.ndarray, mask: np.ndarray,
-                       labels: list[dict[tuple[int, int], float]] | None = None) -> Agreement:
+                       labels: list[dict[tuple[int, int], float]] | None = None,
+                       heights_m: np.ndarray | None = None) -> Agreement:
     """Chosen pulls of ``other`` against ``reference`` on policy-resolution images.
 
     ``labels`` maps, per image, a labelled pull's start pixel (col, row) to its true gain; where
-    both chosen pulls start on a labelled pixel their gains are compared.
+    both chosen pulls start on a labelled pixel their gains are compared. ``heights_m``: the images'
+    heights above the table, for models that read them (a store made with --heights).
     """
+    from calibration.plane import TablePlane
     from drivers.types import CameraIntrinsics, Frame
+    from policies.base import tell_table
 
     h, w = mask.shape[1:]
     intr = CameraIntrinsics(w, h, float(w), float(w), w / 2, h / 2)
+    # A camera looking straight down from 1 m: its depth is 1 m less the height at every pixel.
+    T_base_camera = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_base_camera[2, 3] = 1.0
+    for policy in (reference, other):
+        tell_table(policy, T_base_camera, TablePlane())
     dist, angle, gains = [], [], []
     for i in range(len(rgb)):
-        frame = Frame(np.ascontiguousarray(rgb[i]), np.zeros((h, w), np.float32), intr, 0.0)
+        height = np.zeros((h, w), np.float32) if heights_m is None else heights_m[i]
+        frame = Frame(np.ascontiguousarray(rgb[i]), (1.0 - height).astype(np.float32), intr, 0.0)
         a = reference.act(frame, mask[i], k=1).action
         b = other.act(frame, mask[i], k=1).action
         dist.append(float(np.hypot(a.x_px - b.x_px, a.y_px - b.y_px)))

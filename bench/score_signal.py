@@ -33,13 +33,16 @@ NEAR = np.cos(np.radians(45.0))
 def pull_scores(store: DataStore, first_scene: int, policy: ActionFieldPolicy) -> np.ndarray:
     """Rows (gain, cos to outward, cos to the field, field score, heuristic score or nan)."""
     scenes, samples = store.read_scenes(), store.read_samples()
+    if policy.reads_height and "height" not in scenes:
+        raise SystemExit(f"{store.path} keeps no height maps and this model reads them: give a store made with "
+                         "`robot-app data expert --heights`")
     heuristic = HeuristicPolicy()
     rows = []
     for i in range(first_scene, store.n_scenes):
         rgb, mask = scenes["rgb"][i], scenes["mask"][i]
         if not mask.any():
             continue
-        maps = policy.maps(rgb)
+        maps = policy.maps(rgb, scenes["height"][i] if policy.reads_height else None)
         heuristic_score = heuristic.act(None, mask).field.score  # it reads the mask only, no frame
         ys, xs = np.nonzero(mask)
         cy, cx = ys.mean(), xs.mean()

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
-from drivers.errors import RobotAppError
+from drivers.errors import ConfigError, RobotAppError
 from robot_app.cli_options import GarmentOpt, VerticesOpt
 
 bench_app = typer.Typer(help="Benchmarks that print figures.", no_args_is_help=True)
@@ -68,8 +68,10 @@ def bench_policy(
     """Decision time (frame in, pull out) of each policy on each runtime, its network share, FLOPs and FLOP rate."""
     import torch
 
+    from calibration.plane import TablePlane
     from mock_hardware.drivers import MockCamera
     from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+    from policies.base import tell_table
     from bench.policy import bench_decision, matmul_gflops, network_share_ms, time_ms
     from policies.checkpoint import load_checkpoint
     from policies.heuristic import HeuristicPolicy
@@ -112,6 +114,7 @@ def bench_policy(
                  else load_sam_checkpoint(sam_weights, backend)),
             )
             for name, policy in policies:
+                tell_table(policy, cell.camera.T_world_camera(), TablePlane())  # the cell's table is z = 0
                 slow = name == "spatial_map" and backend == "torch"  # seconds a decision: fewer repeats
                 b = bench_decision(name, policy, frame, mask, max(3, repeats // 6) if slow else repeats,
                                    warmup=1 if slow else 3)
@@ -169,13 +172,19 @@ def bench_backends(
                        if who == PROPOSERS.index("action_field")})
     weights = checkpoint or DEFAULT_CHECKPOINT
     torch_policy = ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="torch")
+    heights = None
+    if torch_policy.reads_height:
+        if not opened.has_heights:
+            raise ConfigError(f"{weights} reads the cloth's height and {store} keeps none; give a store made with "
+                              "`robot-app data expert --heights`")
+        heights = scenes["height"]
     others = [("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino", precision="f32")),
               ("openvino", ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="openvino"))]
     if int8:
         from policies.inference import make_runner
 
         def calibration() -> list[np.ndarray]:  # training images of the store, never the compared ones
-            return [scenes["rgb"][r].transpose(2, 0, 1) for r in train_rows]
+            return [q.network_input(scenes["rgb"][r], None if heights is None else heights[r])[0] for r in train_rows]
 
         q = ActionFieldPolicy.from_checkpoint(weights, threads=1, backend="torch")
         q.runner = make_runner(q.net, "openvino", weights, 1, "int8", calibration)
@@ -184,6 +193,7 @@ def bench_backends(
                "(mirror-averaged)")
     typer.echo("backend   precision  same pixel  median px  p90 px  median angle deg  labelled  gain torch  gain other")
     for name, policy in others:
-        a = decision_agreement(torch_policy, policy, scenes["rgb"][val], scenes["mask"][val], labels)
+        a = decision_agreement(torch_policy, policy, scenes["rgb"][val], scenes["mask"][val], labels,
+                               None if heights is None else heights[val])
         typer.echo(f"{name:<9} {policy.runner.precision:<9} {a.same_pixel:10.1%}  {a.median_px:9.2f}  {a.p90_px:6.2f}  "
                    f"{a.median_angle_deg:16.2f}  {a.labelled:8d}  {a.gain_torch:+10.4f}  {a.gain_other:+10.4f}")

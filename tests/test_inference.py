@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from calibration.plane import TablePlane
 from drivers.errors import ConfigError
 from mock_hardware.drivers import MockCamera
+from mock_hardware.scene import SimCameraConfig
 from policies import inference
 from policies.action_field import DEFAULT_CHECKPOINT, ActionFieldPolicy
+from policies.base import tell_table
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.inference import make_runner, resolve_backend
 from policies.network import ActionFieldNet, NetworkConfig
@@ -34,8 +37,11 @@ def test_openvino_f32_gives_torch_maps_and_bf16_chooses_within_a_pixel_or_two(cr
     f32 = ActionFieldPolicy.from_checkpoint(DEFAULT_CHECKPOINT, threads=1, backend="openvino", precision="f32")
     bf16 = ActionFieldPolicy.from_checkpoint(DEFAULT_CHECKPOINT, threads=1, backend="openvino", precision="bf16")
     assert f32.backend == "openvino" and reference.backend == "torch"
+    for policy in (reference, f32, bf16):  # the table, for a model that reads the cloth's height
+        tell_table(policy, SimCameraConfig().T_world_camera(), TablePlane())
     for frame, mask in crumpled_frames:
-        want, got = reference.maps(frame.rgb), f32.maps(frame.rgb)
+        height = reference.height_of(frame)
+        want, got = reference.maps(frame.rgb, height), f32.maps(frame.rgb, height)
         assert set(got) == set(want)
         for key in want:
             np.testing.assert_allclose(got[key], want[key], atol=2e-4)
@@ -45,7 +51,7 @@ def test_openvino_f32_gives_torch_maps_and_bf16_chooses_within_a_pixel_or_two(cr
         # bf16 moves the scores by ~1e-3: the chosen start may move to a neighbour of similar score.
         b = bf16.act(frame, mask).action
         assert np.hypot(a.x_px - b.x_px, a.y_px - b.y_px) <= 2 * 5 * np.sqrt(2)  # two policy pixels
-        assert np.max(np.abs(bf16.maps(frame.rgb)["score"] - want["score"])) < 0.05
+        assert np.max(np.abs(bf16.maps(frame.rgb, height)["score"] - want["score"])) < 0.05
 
 
 def test_the_spatial_action_map_runs_alike_on_both_runtimes(crumpled_frames):
@@ -64,7 +70,7 @@ def test_the_conversion_is_cached_beside_the_checkpoint_and_rebuilt_for_new_weig
     weights = tmp_path / "model.pt"
     shutil.copy(DEFAULT_CHECKPOINT, weights)
     net, payload = load_checkpoint(weights)
-    x = np.zeros((1, 3, net.config.height, net.config.width), np.uint8)
+    x = np.zeros((1, net.config.in_channels, net.config.height, net.config.width), np.uint8)
     make_runner(net, "openvino", weights, 1, "f32")(x)
     cache = tmp_path / "model.pt.openvino"
     first = sorted(p.name for p in cache.glob("*.xml"))

@@ -126,8 +126,10 @@ def test_the_policy_folds_batch_norms_into_its_own_copy_and_computes_the_same_ma
 
 
 def test_the_shipped_checkpoint_is_a_trained_fp16_model_that_acts_on_a_simulated_frame(hard_tshirt_snapshots):
+    from calibration.plane import TablePlane
     from mock_hardware.drivers import MockCamera
     from policies.action_field import DEFAULT_CHECKPOINT
+    from policies.base import tell_table
 
     assert DEFAULT_CHECKPOINT.stat().st_size < 60e6
     payload = torch.load(DEFAULT_CHECKPOINT, map_location="cpu", weights_only=False)
@@ -139,7 +141,9 @@ def test_the_shipped_checkpoint_is_a_trained_fp16_model_that_acts_on_a_simulated
     cell.restore(snaps[0])
     with MockCamera(cell) as camera:
         frame, mask = camera.capture(), camera.ground_truth_mask()
-    decision = ActionFieldPolicy.from_checkpoint().act(frame, mask, k=5)
+    policy = ActionFieldPolicy.from_checkpoint()
+    tell_table(policy, cell.camera.T_world_camera(), TablePlane())  # for a model that reads the cloth's height
+    decision = policy.act(frame, mask, k=5)
     assert len(decision.candidates) == 5
     assert all(mask[int(round(a.y_px)), int(round(a.x_px))] for a in decision.candidates)
 
@@ -295,3 +299,27 @@ def test_a_policy_that_reads_height_measures_it_from_the_table_it_is_told():
     # The same height map given by hand is what the policy computed from the depth image.
     by_hand = policy.maps(rgb, np.where(mask, 0.03, 0.0).astype(np.float32))["score"]
     assert np.allclose(policy.maps(rgb, policy.height_of(frame))["score"], by_hand, atol=1e-4)
+
+
+def test_the_backends_bench_compares_a_height_model_on_the_heights_it_is_given():
+    from bench.policy import decision_agreement, network_input_of
+    from calibration.plane import TablePlane
+    from drivers.types import CameraIntrinsics
+    from policies.network import height_channel, with_height_input
+
+    net = _perturbed(with_height_input(ActionFieldNet(NetworkConfig(width=64, height=48))))
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 255, (6, 48, 64, 3), dtype=np.uint8)
+    mask = np.zeros((6, 48, 64), bool)
+    mask[:, 10:40, 15:50] = True
+    heights = np.where(mask, rng.uniform(0, 0.04, mask.shape), 0.0).astype(np.float32)
+    same = decision_agreement(ActionFieldPolicy(net), ActionFieldPolicy(net), rgb, mask, heights_m=heights)
+    assert same.images == 6 and same.same_pixel == 1.0
+    # The heights reach the network: the bench's input carries them as the fourth channel.
+    policy = ActionFieldPolicy(net)
+    frame = Frame(rgb[0], (1.0 - heights[0]).astype(np.float32), CameraIntrinsics(64, 48, 64.0, 64.0, 32, 24), 0.0)
+    T = np.diag([1.0, -1.0, -1.0, 1.0])
+    T[2, 3] = 1.0
+    policy.set_table(T, TablePlane())
+    x = network_input_of(policy, frame)
+    assert x.shape == (1, 4, 48, 64) and np.array_equal(x[0, 3], height_channel(heights[0]))
