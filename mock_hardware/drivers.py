@@ -19,17 +19,16 @@ from mock_hardware.render import CellRenderer
 class MockCamera(ConnectedInWith):
     """The cell's overhead camera. The robot base frame is the world frame.
 
-    Its depth is exact unless ``depth_noise`` gives it a stereo camera's error;
-    the empty-table background is then the median of ``background_frames``
-    captures, as ``robot-app camera background`` takes on the real camera.
+    Its depth is exact unless ``depth_noise`` gives it a stereo camera's error,
+    a new draw each capture (the background's too: take several, as
+    ``robot-app camera background`` does on the real camera).
     """
 
     serial = "sim"
 
-    def __init__(self, cell: SimCell, depth_noise: DepthNoise | None = None, background_frames: int = 15) -> None:
+    def __init__(self, cell: SimCell, depth_noise: DepthNoise | None = None) -> None:
         self.cell = cell
         self.depth_noise = depth_noise
-        self.background_frames = background_frames
         self._renderer: CellRenderer | None = None
         self._noisy_frames = 0
 
@@ -65,8 +64,7 @@ class MockCamera(ConnectedInWith):
         frame = self._renderer.frame(hide_garment=True)
         if self.depth_noise is None:
             return frame
-        shots = np.stack([self._noisy(frame.depth_m) for _ in range(max(1, self.background_frames))])
-        return replace(frame, depth_m=np.median(shots, axis=0).astype(np.float32))
+        return replace(frame, depth_m=self._noisy(frame.depth_m))
 
     def _noisy(self, depth_m: np.ndarray) -> np.ndarray:
         assert self.depth_noise is not None

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
 
 from drivers.errors import RobotAppError
@@ -65,11 +64,7 @@ def camera_background(
 
     with RealSenseCamera(RealSenseConfig(serial=serial)) as camera:
         shots = [camera.capture() for _ in range(max(1, frames))]
-    rgb = np.median(np.stack([f.rgb for f in shots]), axis=0).astype(np.uint8)
-    depths = np.stack([f.depth_m for f in shots])
-    depths[depths == 0] = np.nan
-    depth = np.nan_to_num(np.nanmedian(depths, axis=0), nan=0.0).astype(np.float32)
-    Background(rgb, depth).save(out)
+    Background.from_frames(shots).save(out)
     typer.echo(f"saved the empty-table background of {camera.serial} to {out}")
 
 

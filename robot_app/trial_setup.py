@@ -89,7 +89,8 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
     noise = DepthNoise(setup.depth_noise_mm / 1000, reference_distance_m=cell.camera.height_m, seed=setup.seed)
     camera = MockCamera(cell, depth_noise=noise if setup.depth_noise_mm > 0 else None)
     camera.connect()
-    background = Background.from_frame(camera.capture_background())
+    # With depth error, the background as `robot-app camera background` takes it on the real camera: 15 captures.
+    background = Background.from_frames([camera.capture_background() for _ in range(15 if camera.depth_noise else 1)])
     from robot_app.oracle import OracleRequest
 
     if setup.inject and setup.arm != "ur-sim":

@@ -34,18 +34,31 @@ def test_a_negative_noise_is_refused():
         DepthNoise(-0.001)
 
 
-def test_the_noisy_camera_errs_each_capture_and_its_background_is_a_quieter_median():
+def test_the_noisy_camera_errs_each_capture_and_a_background_of_many_captures_keeps_their_spread(tmp_path):
     cell = SimCell(catalogue_outline("towel"))
     with MockCamera(cell) as exact, MockCamera(cell, depth_noise=DepthNoise(0.003)) as noisy:
         truth, background_truth = exact.capture().depth_m, exact.capture_background().depth_m
         first, second = noisy.capture().depth_m, noisy.capture().depth_m
-        background = noisy.capture_background()
+        background = Background.from_frames([noisy.capture_background() for _ in range(15)])
         mask = exact.ground_truth_mask()
+        shot = noisy.capture()
     rms = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2)))  # noqa: E731
     assert rms(first, truth) == pytest.approx(0.003, rel=0.15)
     assert rms(second, truth) == pytest.approx(0.003, rel=0.15) and not np.array_equal(first, second)
-    # The median of 15 captures, as `robot-app camera background` takes on the real camera.
+    # The median of 15 captures, as `robot-app camera background` takes on the real camera, and their spread.
     assert rms(background.depth_m, background_truth) < 0.5 * 0.003
-    # A flat towel is still found at this noise (its colour differs from the table's).
-    found = segment(noisy.capture(), Background.from_frame(background)).mask
-    assert (found & mask).sum() / (found | mask).sum() > 0.9
+    assert float(np.median(background.depth_spread_m)) == pytest.approx(0.003, rel=0.15)
+    background.save(tmp_path / "bg.npz")
+    assert np.array_equal(Background.load(tmp_path / "bg.npz").depth_spread_m, background.depth_spread_m)
+    # With the spread, the height cue asks for 3.5 of them: the towel is found and the table's noise is not.
+    found = segment(shot, background).mask
+    assert (found & mask).sum() / (found | mask).sum() > 0.95
+    blind = segment(shot, Background(background.rgb, background.depth_m)).mask  # the fixed 4 mm threshold
+    assert (blind & ~mask).sum() > 10 * max((found & ~mask).sum(), 1)
+
+
+def test_an_old_background_file_without_a_spread_still_loads(tmp_path):
+    rgb, depth = np.zeros((4, 6, 3), np.uint8), np.ones((4, 6), np.float32)
+    np.savez_compressed(tmp_path / "old.npz", rgb=rgb, depth_m=depth)
+    old = Background.load(tmp_path / "old.npz")
+    assert old.depth_spread_m is None and np.array_equal(old.depth_m, depth)

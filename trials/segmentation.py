@@ -4,10 +4,17 @@ Cues: colour difference from a background model of the empty table
 (captured once and saved with the cell's config) in Lab space, and height
 above the table from depth. Then morphology, the largest component, and
 its small holes filled (large ones are table seen through the garment).
+
+A stereo camera's depth errs by millimetres, more than a layer of fabric
+stands up; the background keeps how much each pixel's depth varied over
+its captures, and the height cue asks for a few times that where it
+exceeds the fixed threshold, so that noise does not grow the mask onto
+the table (bench/depth_noise.py).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -29,17 +36,21 @@ class Background:
 
     rgb: np.ndarray
     depth_m: np.ndarray
+    # How much each pixel's depth varied over the captures (metres, standard deviation); None for one capture.
+    depth_spread_m: np.ndarray | None = None
 
     def save(self, path: Path) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, rgb=self.rgb, depth_m=self.depth_m)
+        spread = {} if self.depth_spread_m is None else {"depth_spread_m": self.depth_spread_m}
+        np.savez_compressed(path, rgb=self.rgb, depth_m=self.depth_m, **spread)
 
     @classmethod
     def load(cls, path: Path) -> "Background":
         try:
             with np.load(Path(path)) as data:
-                return cls(data["rgb"], data["depth_m"])
+                spread = data["depth_spread_m"] if "depth_spread_m" in data.files else None  # older files have none
+                return cls(data["rgb"], data["depth_m"], spread)
         except FileNotFoundError:
             raise ConfigError(
                 f"background {path} does not exist; capture the empty table with `robot-app camera background`"
@@ -51,6 +62,20 @@ class Background:
     def from_frame(cls, frame: Frame) -> "Background":
         return cls(frame.rgb.copy(), frame.depth_m.copy())
 
+    @classmethod
+    def from_frames(cls, frames: list[Frame]) -> "Background":
+        """The median of several captures, and each pixel's depth spread over them (holes, depth 0, ignored)."""
+        if len(frames) < 2:
+            return cls.from_frame(frames[0])
+        rgb = np.median(np.stack([f.rgb for f in frames]), axis=0).astype(np.uint8)
+        depths = np.stack([f.depth_m for f in frames]).astype(np.float32)
+        depths[depths == 0] = np.nan
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a pixel with no depth in any capture
+            depth = np.nan_to_num(np.nanmedian(depths, axis=0), nan=0.0).astype(np.float32)
+            spread = np.nan_to_num(np.nanstd(depths, axis=0), nan=0.0).astype(np.float32)
+        return cls(rgb, depth, spread)
+
     @cached_property
     def lab(self) -> np.ndarray:
         """The table in 8-bit Lab, converted once rather than every frame."""
@@ -61,6 +86,9 @@ class Background:
 class SegmentationConfig:
     colour_threshold: float = 18.0  # Lab distance (about 2x a just-visible difference)
     height_threshold_m: float = 0.004  # a single layer of fabric is 1-3 mm
+    # Where the background's depth varied more, a pixel must stand this many of its spreads above the table.
+    noise_sigmas: float = 3.5
+    spread_pool_px: int = 15  # the spread pooled over this window: 15 captures estimate a pixel's roughly
     open_px: int = 3
     close_px: int = 7
     min_area_fraction: float = 0.002
@@ -85,7 +113,7 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
         )
     colour = differs_in_colour(frame.rgb, background, config.colour_threshold)
     valid = (frame.depth_m > 0) & (background.depth_m > 0)
-    height = valid & ((background.depth_m - frame.depth_m) > config.height_threshold_m)
+    height = valid & ((background.depth_m - frame.depth_m) > height_threshold(background, config))
     raw = (colour | height).astype(np.uint8)
     raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (config.open_px,) * 2))
     raw = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (config.close_px,) * 2))
@@ -100,6 +128,14 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
     mask_b = _fill_small_holes(labels == largest, config.max_hole_fraction)
     touches = bool(mask_b[0].any() or mask_b[-1].any() or mask_b[:, 0].any() or mask_b[:, -1].any())
     return Segmentation(mask_b, touches, int(mask_b.sum()))
+
+
+def height_threshold(background: Background, config: SegmentationConfig) -> float | np.ndarray:
+    """The fixed threshold, or per pixel ``noise_sigmas`` times the table's depth spread where that is more."""
+    if background.depth_spread_m is None:
+        return config.height_threshold_m
+    pooled = cv2.blur(background.depth_spread_m, (config.spread_pool_px,) * 2)
+    return np.maximum(config.height_threshold_m, config.noise_sigmas * pooled)
 
 
 def differs_in_colour(rgb: np.ndarray, background: Background, threshold: float) -> np.ndarray:
