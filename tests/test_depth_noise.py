@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 
+from drivers.errors import ConfigError
+
 from mock_hardware.cell import SimCell
 from mock_hardware.depth_noise import DepthNoise
 from mock_hardware.drivers import MockCamera
@@ -62,3 +64,6 @@ def test_an_old_background_file_without_a_spread_still_loads(tmp_path):
     np.savez_compressed(tmp_path / "old.npz", rgb=rgb, depth_m=depth)
     old = Background.load(tmp_path / "old.npz")
     assert old.depth_spread_m is None and np.array_equal(old.depth_m, depth)
+    np.savez_compressed(tmp_path / "bad.npz", rgb=rgb, depth_m=depth, depth_spread_m=np.zeros((2, 2), np.float32))
+    with pytest.raises(ConfigError, match="unreadable .*depth spread is \\(2, 2\\)"):
+        Background.load(tmp_path / "bad.npz")

@@ -50,6 +50,8 @@ class Background:
         try:
             with np.load(Path(path)) as data:
                 spread = data["depth_spread_m"] if "depth_spread_m" in data.files else None  # older files have none
+                if spread is not None and spread.shape != data["depth_m"].shape:
+                    raise ValueError(f"its depth spread is {spread.shape}, its depth {data['depth_m'].shape}")
                 return cls(data["rgb"], data["depth_m"], spread)
         except FileNotFoundError:
             raise ConfigError(
