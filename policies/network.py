@@ -262,6 +262,22 @@ def with_height_input(net: ActionFieldNet) -> ActionFieldNet:
     return _with_input(net, height_input=True)
 
 
+def without_height_input(net: ActionFieldNet) -> ActionFieldNet:
+    """A copy of ``net`` that reads no height channel: what it computes for a cloth of height zero everywhere
+    (a zero height enters the network as zero, so its weights add nothing), to start a colour-only run from."""
+    if not net.config.height_input:
+        return copy.deepcopy(net)
+    out = ActionFieldNet(replace(net.config, height_input=False))
+    own = out.state_dict()
+    for key, value in net.state_dict().items():
+        if own[key].shape != value.shape:  # the two layers that read the input, whose last channels are the image's
+            height = value.shape[1] - 1 - int(net.config.target_input)  # RGB, height, then the target if any
+            value = torch.cat([value[:, :height], value[:, height + 1 :]], dim=1)
+        own[key] = value
+    out.load_state_dict(own)
+    return out
+
+
 def _with_input(net: ActionFieldNet, **flags: bool) -> ActionFieldNet:
     """``net`` with the input channels ``flags`` turns on, appended after its own with zero weights."""
     config = replace(net.config, **flags)

@@ -20,7 +20,8 @@ from drivers.errors import ConfigError
 from policies.checkpoint import load_checkpoint, save_checkpoint
 from policies.losses import action_field_loss
 from policies.map_figure import edge_outwardness, predict_maps, write_map_figure
-from policies.network import NetworkConfig, load_backbone_weights, with_height_input, with_target_input
+from policies.network import (NetworkConfig, load_backbone_weights, with_height_input, with_target_input,
+                              without_height_input)
 from policies.ranking import random_target_ranking, ranking
 from policies.registry import network_class, network_spec
 from policies.spatial_action_map import StackConfig, spatial_action_map_loss
@@ -188,6 +189,10 @@ def train(
             net = with_target_input(net)  # the target channel's weights start at zero
         if config.height_input and not net.config.height_input:
             net = with_height_input(net)  # so do the height channel's
+        elif not config.height_input and getattr(net.config, "height_input", False):
+            net = without_height_input(net)
+            progress("the starting model reads the cloth's height and this run does not: it starts from what the "
+                     "model gives a flat cloth (its height channel dropped); add --height-input to keep it")
         optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     reads_height = getattr(net.config, "height_input", False)  # the spatial action map's config has no such key
     if reads_height != config.height_input:

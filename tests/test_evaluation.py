@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
 from drivers.errors import ConfigError
 from mock_hardware.physics import PHYSICS_VERSION
@@ -215,7 +216,7 @@ def test_one_process_evaluating_two_checkpoints_in_turn_runs_each_with_its_own_w
     assert first is not second
     assert _policy("action_field_single", 1, shipped) is first  # the next scene reuses the loaded one
     a, b = (next(iter(p.net.state_dict().values())) for p in (first, second))
-    assert not (a == b).all()
+    assert not torch.equal(a, b)
 
 
 def test_an_evaluation_stopped_midway_leaves_the_tables_of_the_scenes_it_finished(tmp_path, monkeypatch):

@@ -323,3 +323,19 @@ def test_the_backends_bench_compares_a_height_model_on_the_heights_it_is_given()
     policy.set_table(T, TablePlane())
     x = network_input_of(policy, frame)
     assert x.shape == (1, 4, 48, 64) and np.array_equal(x[0, 3], height_channel(heights[0]))
+
+
+def test_a_model_without_its_height_channel_computes_what_it_gives_a_flat_cloth():
+    from policies.network import with_height_input, without_height_input
+
+    net = _perturbed(with_height_input(ActionFieldNet(NetworkConfig(width=64, height=48)))).eval()
+    colour = without_height_input(net).eval()
+    assert not colour.config.height_input and colour.config.in_channels == 3
+    rgb = torch.from_numpy(np.random.default_rng(2).integers(0, 255, (2, 3, 48, 64), dtype=np.uint8))
+    flat = torch.cat([rgb, torch.zeros((2, 1, 48, 64), dtype=torch.uint8)], dim=1)
+    with torch.no_grad():
+        want, got = net(flat), colour(rgb)
+        piled = net(torch.cat([rgb, torch.full((2, 1, 48, 64), 40, dtype=torch.uint8)], dim=1))
+    for key in want:
+        torch.testing.assert_close(got[key], want[key], atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(piled["score"], want["score"])  # the dropped channel was read

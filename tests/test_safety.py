@@ -109,14 +109,25 @@ def test_calibrate_verify_on_a_folder_says_so(tmp_path):
 
 def test_a_sigterm_that_lands_inside_library_code_catching_exception_still_stops_the_trial():
     # rerun's logging calls catch Exception and warn; SIGTERM arriving there must still reach the runner.
-    swallowed = False
-    with pytest.raises(TrialInterrupted, match="SIGTERM"), sigterm_raises():
+    # In a child process of its own: a handler that failed would kill it, not the test worker.
+    code = """
+import os, signal, time
+from robot_app.trial_safety import TrialInterrupted, sigterm_raises
+swallowed = False
+try:
+    with sigterm_raises():
         try:
             os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(1.0)  # the handler runs here, in the main thread
+            time.sleep(5.0)  # the handler runs here, in the main thread
         except Exception:
             swallowed = True
-    assert not swallowed
+except TrialInterrupted as exc:
+    print("stopped:", exc)
+print("swallowed" if swallowed else "not swallowed")
+"""
+    child = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert child.returncode == 0, child.stderr
+    assert "stopped: SIGTERM" in child.stdout and "not swallowed" in child.stdout
 
 
 def test_sigterm_ends_a_trial_in_its_safe_state_with_the_record_closed(tmp_path):

@@ -722,8 +722,11 @@ def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from
     assert "the cloth's height above the table" in (tmp_path / "card.md").read_text()
     with pytest.raises(ConfigError, match="has none: generate with `robot-app data expert --heights`"):
         train([tmp_path / "heights", synthetic_store], tmp_path / "mixed", config, progress=lambda _: None)
-    with pytest.raises(ConfigError, match="reads the height channel; train it with --height-input"):
-        train(tmp_path / "heights", tmp_path / "again", TrainConfig(epochs=1, batch_size=8, threads=1),
-              init_from=tuned, progress=lambda _: None)
+    # A colour-only run from it starts from what it gives a flat cloth, and says so.
+    said: list[str] = []
+    colour = train(tmp_path / "heights", tmp_path / "again", TrainConfig(epochs=1, batch_size=8, threads=1),
+                   init_from=tuned, progress=said.append)
+    assert not load_checkpoint(colour)[0].config.height_input
+    assert any("its height channel dropped" in line for line in said)
     with pytest.raises(ConfigError, match="height_input is for the action field"):
         TrainConfig(height_input=True, model="spatial_action_map")
