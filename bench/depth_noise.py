@@ -28,7 +28,7 @@ from mock_hardware.drivers import MockCamera
 from policies.geometry import PolicyImageSpec
 from robot_app.sim_setup import make_sim_cell
 from trials.coverage import mask_coverage
-from trials.segmentation import Background, segment
+from trials.segmentation import BACKGROUND_CAPTURES, Background, segment
 
 
 def scene_rows(garment: str, seed: int, levels_m: list[float], spec: PolicyImageSpec,
@@ -46,7 +46,7 @@ def scene_rows(garment: str, seed: int, levels_m: list[float], spec: PolicyImage
     rows = []
     for level in levels_m:
         with MockCamera(cell, depth_noise=DepthNoise(level, seed=seed)) as noisy:
-            bg = Background.from_frames([noisy.capture_background() for _ in range(15)])
+            bg = Background.from_frames([noisy.capture_background() for _ in range(BACKGROUND_CAPTURES)])
             shot = noisy.capture()
         mask = segment(shot, bg).mask
         iou = (mask & truth_mask).sum() / max((mask | truth_mask).sum(), 1)

@@ -12,7 +12,7 @@ from policies.base import Policy
 from policies.targets import TargetPose
 from policies.registry import make_policy as registry_make_policy, policy_kind, policy_names
 from trials.runner import TrialConfig, TrialRunner
-from trials.segmentation import Background, segment
+from trials.segmentation import BACKGROUND_CAPTURES, Background, segment
 
 POLICIES = policy_names()
 
@@ -86,11 +86,13 @@ def runner_on_cell(cell, setup: SimTrialSetup, policy: Policy, folder: Path, con
     from mock_hardware.depth_noise import DepthNoise
     from mock_hardware.drivers import MockArm, MockCamera
 
-    noise = DepthNoise(setup.depth_noise_mm / 1000, reference_distance_m=cell.camera.height_m, seed=setup.seed)
-    camera = MockCamera(cell, depth_noise=noise if setup.depth_noise_mm > 0 else None)
+    noise = (DepthNoise(setup.depth_noise_mm / 1000, reference_distance_m=cell.camera.height_m, seed=setup.seed)
+             if setup.depth_noise_mm > 0 else None)
+    camera = MockCamera(cell, depth_noise=noise)
     camera.connect()
-    # With depth error, the background as `robot-app camera background` takes it on the real camera: 15 captures.
-    background = Background.from_frames([camera.capture_background() for _ in range(15 if camera.depth_noise else 1)])
+    # With depth error, the background as `robot-app camera background` takes it on the real camera.
+    captures = BACKGROUND_CAPTURES if noise else 1
+    background = Background.from_frames([camera.capture_background() for _ in range(captures)])
     from robot_app.oracle import OracleRequest
 
     if setup.inject and setup.arm != "ur-sim":

@@ -26,6 +26,13 @@ from drivers.errors import ConfigError, RobotAppError
 from drivers.types import Frame
 
 
+# Empty-table captures a background is made of where the depth errs (`robot-app camera background`, the noisy
+# simulated camera): enough for each pixel's median and spread.
+BACKGROUND_CAPTURES = 15
+# The spread pooled over this window (pixels): 15 captures estimate one pixel's roughly.
+SPREAD_POOL_PX = 15
+
+
 class SegmentationError(RobotAppError):
     """No garment could be found in the image."""
 
@@ -79,6 +86,13 @@ class Background:
         return cls(rgb, depth, spread)
 
     @cached_property
+    def pooled_depth_spread_m(self) -> np.ndarray | None:
+        """The depth spread pooled over neighbours, once per background rather than every frame."""
+        if self.depth_spread_m is None:
+            return None
+        return cv2.blur(self.depth_spread_m, (SPREAD_POOL_PX, SPREAD_POOL_PX))
+
+    @cached_property
     def lab(self) -> np.ndarray:
         """The table in 8-bit Lab, converted once rather than every frame."""
         return cv2.cvtColor(self.rgb, cv2.COLOR_RGB2LAB)
@@ -90,7 +104,6 @@ class SegmentationConfig:
     height_threshold_m: float = 0.004  # a single layer of fabric is 1-3 mm
     # Where the background's depth varied more, a pixel must stand this many of its spreads above the table.
     noise_sigmas: float = 3.5
-    spread_pool_px: int = 15  # the spread pooled over this window: 15 captures estimate a pixel's roughly
     open_px: int = 3
     close_px: int = 7
     min_area_fraction: float = 0.002
@@ -134,9 +147,9 @@ def segment(frame: Frame, background: Background, config: SegmentationConfig = S
 
 def height_threshold(background: Background, config: SegmentationConfig) -> float | np.ndarray:
     """The fixed threshold, or per pixel ``noise_sigmas`` times the table's depth spread where that is more."""
-    if background.depth_spread_m is None:
+    pooled = background.pooled_depth_spread_m
+    if pooled is None:
         return config.height_threshold_m
-    pooled = cv2.blur(background.depth_spread_m, (config.spread_pool_px,) * 2)
     return np.maximum(config.height_threshold_m, config.noise_sigmas * pooled)
 
 
