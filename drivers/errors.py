@@ -39,6 +39,17 @@ class ForceLimitError(SafetyError):
     """
 
 
+class JobInterrupted(BaseException):
+    """Ctrl-C or SIGTERM stopped a resumable job (data generation, an evaluation, training).
+
+    What the job wrote stays; the message says how to resume. ``exit_code`` is the shell's 128 + the signal.
+    """
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
 class TrialInterrupted(BaseException):
     """SIGTERM (timeout, systemd, docker stop) asked the trial to stop; raised from the signal handler.
 

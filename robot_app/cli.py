@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from drivers.errors import RobotAppError, TrialInterrupted
+from drivers.errors import JobInterrupted, RobotAppError, TrialInterrupted
 from robot_app.ablation_cli import ablation_app
 from robot_app.arm_cli import arm_app
 from robot_app.bench_cli import bench_app
@@ -37,6 +37,9 @@ __all__ = ["app", "main"]
 def main() -> None:
     try:
         app()
+    except JobInterrupted as exc:
+        typer.echo(f"stopped by {exc}", err=True)
+        sys.exit(exc.exit_code)
     except TrialInterrupted as exc:
         typer.echo(f"stopped by {exc}; the arm was sent to its safe state and the record closed", err=True)
         sys.exit(143)

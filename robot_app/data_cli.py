@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from robot_app.cli_options import VerticesOpt
+from robot_app.long_jobs import stops_cleanly
 
 data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
 StoreOutOpt = Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")]
@@ -74,8 +75,9 @@ def data_generate(
         flat_fraction=flat_fraction, target_fraction=target_fraction, after_masks=after_masks,
     )
     bar, progress = _progress_bar(scenes, "samples")
-    store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,
-                     ray_address=ray_address)
+    with stops_cleanly(f"the scenes finished are in {out}; the same command resumes"):
+        store = generate(out, range(start_seed, start_seed + scenes), config, workers=workers, progress=progress,
+                         ray_address=ray_address)
     bar.close()
     typer.echo(f"{out}: {store.n_scenes} scenes, {store.n_samples} samples")
 
@@ -112,8 +114,9 @@ def data_expert(
         checkpoint=str(checkpoint) if checkpoint else None, rank_by=rank_by, heights=heights,
     )
     bar, progress = _progress_bar(seeds, "pulls")
-    store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers, progress=progress,
-                            ray_address=ray_address)
+    with stops_cleanly(f"the seeds finished are in {out}; the same command resumes"):
+        store = generate_expert(out, range(start_seed, start_seed + seeds), config, workers=workers,
+                                progress=progress, ray_address=ray_address)
     bar.close()
     typer.echo(f"{out}: {store.n_scenes} labelled states, {store.n_samples} labelled pulls")
 

@@ -8,6 +8,7 @@ from typing import Annotated, NamedTuple, Optional
 import typer
 
 from drivers.errors import ConfigError
+from robot_app.long_jobs import stops_cleanly
 
 
 def _names(text: str, allowed: tuple[str, ...], what: str) -> tuple[str, ...]:
@@ -119,7 +120,8 @@ def eval_cmd(
             reports(read_results(out))  # a run stopped before its end leaves the tables of what it finished
 
     failures = SeedFailures(out, "trial")
-    rows = evaluate(out, config, progress, replace=replace, failures=failures)
+    with stops_cleanly(f"the trials finished are in {out} (and its tables); the same command resumes"):
+        rows = evaluate(out, config, progress, replace=replace, failures=failures)
     bar.close()
     written = reports(rows)
     if align:

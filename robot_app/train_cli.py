@@ -7,6 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from robot_app.long_jobs import stops_cleanly
+
 
 def train_cmd(
     data: Annotated[list[Path], typer.Option(help="Zarr store written by `robot-app data generate`; repeat to train on several.")],
@@ -52,8 +54,9 @@ def train_cmd(
                                      "max_seeds": max_seeds, "seed": seed})
     from robot_app.datagen import scene_target_bank, scene_targets
 
-    last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo, init_from=init_from,
-                 target_provider=scene_targets, target_bank=scene_target_bank)
+    with stops_cleanly(f"{out / 'last.pt'} holds the last finished epoch; the same command continues from it"):
+        last = train(data, out, cfg, backbone_weights=backbone_weights, resume=resume, progress=typer.echo,
+                     init_from=init_from, target_provider=scene_targets, target_bank=scene_target_bank)
     typer.echo(f"checkpoint {last}; loss curves {out / 'loss_curves.png'}")
 
 

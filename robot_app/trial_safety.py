@@ -36,14 +36,14 @@ def check_trial_folder(folder: Path, overwrite: bool) -> None:
 
 
 @contextlib.contextmanager
-def sigterm_raises() -> Iterator[None]:
-    """While inside, SIGTERM (timeout, systemd, docker stop) raises TrialInterrupted where the trial is.
+def sigterm_raises(error: type[BaseException] = TrialInterrupted) -> Iterator[None]:
+    """While inside, SIGTERM (timeout, systemd, docker stop) raises ``error`` where the program is.
 
-    The runner then takes the same safe-state path as for any error: force
+    For a trial (TrialInterrupted) the runner then takes the same safe-state path as for any error: force
     mode off, tip straight up, clear pose, the record's end line.
     """
     def handler(signum: int, frame: object) -> None:
-        raise TrialInterrupted(f"{signal.Signals(signum).name} (pid {os.getpid()})")
+        raise error(f"{signal.Signals(signum).name} (pid {os.getpid()})")
 
     try:
         previous = signal.signal(signal.SIGTERM, handler)

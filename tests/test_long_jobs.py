@@ -1,0 +1,83 @@
+"""A long resumable job stopped by SIGTERM or Ctrl-C: its workers go, what it wrote stays, it says how to resume."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from drivers.errors import JobInterrupted
+from robot_app.long_jobs import stops_cleanly
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids |= {int(k) for k in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.parametrize("interrupt, code, said", [(KeyboardInterrupt, 130, "Ctrl-C"), (None, 143, "SIGTERM")])
+def test_stops_cleanly_turns_ctrl_c_and_sigterm_into_one_error_with_the_way_to_resume(interrupt, code, said):
+    with pytest.raises(JobInterrupted) as caught:
+        with stops_cleanly("the same command resumes"):
+            if interrupt is None:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5.0)  # the handler raises here
+            else:
+                raise interrupt
+    assert caught.value.exit_code == code
+    assert str(caught.value) == f"{said}; the same command resumes"
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
+def test_sigterm_stops_data_generation_with_its_workers_and_keeps_what_it_wrote(tmp_path):
+    from policies.store import DataStore
+
+    out = tmp_path / "store"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot_app.cli", "data", "generate", "--out", str(out), "--scenes", "40",
+         "--workers", "2", "--pulls-per-scene", "2", "--vertices", "120", "--hard-fraction", "0"],
+        cwd=ROOT, env={**os.environ, "MUJOCO_GL": "egl"}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "zarr.json").exists() and DataStore.open(out).n_scenes >= 1:
+                break
+            time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()[1]
+        workers = _children(proc.pid)
+        assert len(workers) >= 2  # the pool's two workers (and the resource tracker)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, stderr
+    assert "stopped by SIGTERM" in stderr and "the same command resumes" in stderr
+    assert "Traceback" not in stderr
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in workers), "a worker ran on after the job stopped"
+    kept = DataStore.open(out).n_scenes
+    assert 1 <= kept < 40
