@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from drivers.errors import ConfigError
+from drivers.errors import ConfigError, JobInterrupted
 from mock_hardware.physics import PHYSICS_VERSION
 from robot_app.evaluation import RESULTS_NAME, EvalConfig, evaluate, read_results
 from robot_app.eval_summary import coverage_at, summarize, write_reports
@@ -235,10 +235,12 @@ def test_an_evaluation_stopped_midway_leaves_the_tables_of_the_scenes_it_finishe
         return ran(job)
 
     monkeypatch.setattr(evaluation, "_worker", stopped_after_one)
-    result = CliRunner().invoke(app, ["eval", "--policies", "heuristic", "--categories", "towel", "--difficulties",
-                                      "easy", "--scenes", "2", "--max-actions", "1", "--plateau-actions", "0",
-                                      "--workers", "1", "--out", str(tmp_path)])
-    assert result.exit_code != 0 and len(calls) == 2
+    with pytest.raises(JobInterrupted) as stopped:  # robot_app.cli.main turns it into "stopped by ..." and exit 130
+        CliRunner().invoke(app, ["eval", "--policies", "heuristic", "--categories", "towel", "--difficulties",
+                                 "easy", "--scenes", "2", "--max-actions", "1", "--plateau-actions", "0",
+                                 "--workers", "1", "--out", str(tmp_path)])
+    assert stopped.value.exit_code == 130 and "the same command resumes" in str(stopped.value)
+    assert len(calls) == 2
     table = (tmp_path / "results.md").read_text()
     assert "towel easy" in table and "heuristic" in table
     assert [s["n"] for s in json.loads((tmp_path / "results.json").read_text())] == [1]

@@ -35,18 +35,32 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-@pytest.mark.parametrize("interrupt, code, said", [(KeyboardInterrupt, 130, "Ctrl-C"), (None, 143, "SIGTERM")])
-def test_stops_cleanly_turns_ctrl_c_and_sigterm_into_one_error_with_the_way_to_resume(interrupt, code, said):
+def test_ctrl_c_becomes_one_error_with_the_way_to_resume():
     with pytest.raises(JobInterrupted) as caught:
         with stops_cleanly("the same command resumes"):
-            if interrupt is None:
-                os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(5.0)  # the handler raises here
-            else:
-                raise interrupt
-    assert caught.value.exit_code == code
-    assert str(caught.value) == f"{said}; the same command resumes"
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+            raise KeyboardInterrupt
+    assert caught.value.exit_code == 130
+    assert str(caught.value) == "Ctrl-C; the same command resumes"
+
+
+def test_sigterm_becomes_the_same_error_and_the_handler_is_put_back():
+    # In a child process of its own: a handler that failed would kill it, not the test worker.
+    code = """
+import os, signal, time
+from drivers.errors import JobInterrupted
+from robot_app.long_jobs import stops_cleanly
+try:
+    with stops_cleanly("the same command resumes"):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5.0)  # the handler raises here, in the main thread
+    print("ran on")
+except JobInterrupted as exc:
+    print(f"stopped {exc.exit_code}: {exc}")
+print("handler restored" if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL else "handler left")
+"""
+    child = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.splitlines() == ["stopped 143: SIGTERM; the same command resumes", "handler restored"]
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
