@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from drivers.errors import ConfigError
+from robot_app.long_jobs import stops_cleanly
 
 ablation_app = typer.Typer(help="Ablations that train and evaluate several models in one command.", no_args_is_help=True)
 
@@ -27,6 +28,7 @@ def _lambdas(text: str) -> list[float]:
 
 
 @ablation_app.command("shape-loss")
+@stops_cleanly("each λs finished is in its --runs and --evals folders; the same command resumes")
 def shape_loss(
     data: Annotated[list[Path], typer.Option(help="Stores to train on (repeat), e.g. data/long_sleeve_expert.")],
     lambdas: Annotated[str, typer.Option(help="Comma-separated shape-loss weights λs.")] = "0,1,10,25,100",
@@ -134,6 +136,7 @@ def _plot(results, path: Path) -> None:
 
 
 @ablation_app.command("learning-curve")
+@stops_cleanly("each point finished is in its --runs and --evals folders; the same command resumes")
 def learning_curve(
     data: Annotated[list[Path], typer.Option(help="Stores to train on (repeat), e.g. data/long_sleeve_expert.")],
     fractions: Annotated[str, typer.Option(help="Comma-separated shares of the scene seeds, one model each.")] = "0.125,0.25,0.5,1",

@@ -95,3 +95,22 @@ def test_sigterm_stops_data_generation_with_its_workers_and_keeps_what_it_wrote(
     assert not any(_alive(p) for p in workers), "a worker ran on after the job stopped"
     kept = DataStore.open(out).n_scenes
     assert 1 <= kept < 40
+
+
+@pytest.mark.parametrize("command", ["shape-loss", "learning-curve"])
+def test_an_ablation_stopped_midway_says_how_to_resume(command, tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    import policies.train
+    from robot_app.cli import app
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt  # the user stops the first training run
+
+    monkeypatch.setattr(policies.train, "train", stopped)
+    store = ROOT / "data" / "long_sleeve_expert"
+    with pytest.raises(JobInterrupted) as caught:
+        CliRunner().invoke(app, ["ablation", command, "--data", str(store), "--runs", str(tmp_path / "runs"),
+                                 "--evals", str(tmp_path / "evals"), "--out", str(tmp_path / "table")])
+    assert caught.value.exit_code == 130
+    assert "--runs and --evals folders; the same command resumes" in str(caught.value)
