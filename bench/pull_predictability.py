@@ -23,12 +23,13 @@ import cv2
 import numpy as np
 
 from policies.heuristic import HeuristicPolicy
-from policies.store import PROPOSERS, DataStore
+from policies.store import PROPOSERS, ROLLOUTS, DataStore
 from policies.training_data import held_out
 
 FEATURES = ("radius", "outwardness", "length", "depth", "heuristic_score", "end_on_garment", "path_on_garment",
             "brightness")
 HEIGHT_FEATURES = ("height_at_start", "height_range_near_start", "max_height_on_path", "height_at_end")
+TARGET_FEATURES = ("toward_target", "start_outside_target", "end_in_target", "start_to_target")
 
 
 def pull_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray]) -> np.ndarray:
@@ -75,6 +76,26 @@ def height_features(heights: np.ndarray, samples: dict[str, np.ndarray]) -> np.n
         mean3, spread = local[int(scene)]
         c, r, path_c, path_r = _pull_pixels(x0, y0, theta, d, w, h)
         rows.append([mean3[r, c], spread[r, c], mm[path_r, path_c].max(), mm[path_r[-1], path_c[-1]]])
+    return np.asarray(rows, np.float64)
+
+
+def target_features(scenes: dict[str, np.ndarray], samples: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, len(TARGET_FEATURES)) for alignment: the cosine between the pull and the direction from its start to
+    the target's centroid, whether it starts on cloth outside the target and ends inside it, and the distance
+    from its start to the target in units of the garment's equivalent radius."""
+    h, w = scenes["mask"].shape[1:]
+    per_scene = []
+    for mask, target in zip(scenes["mask"], scenes["target"]):
+        ys, xs = np.nonzero(target)
+        outside = cv2.distanceTransform((~target).astype(np.uint8), cv2.DIST_L2, 5)
+        per_scene.append((mask & ~target, target, ys.mean(), xs.mean(), outside, np.sqrt(max(mask.sum(), 1) / np.pi)))
+    rows = []
+    for scene, (x0, y0, theta, d) in zip(samples["scene"], samples["action"]):
+        cloth_outside, target, ty, tx, outside, radius = per_scene[int(scene)]
+        c, r, path_c, path_r = _pull_pixels(x0, y0, theta, d, w, h)
+        vx, vy = tx - x0, ty - y0
+        rows.append([(np.cos(theta) * vx + np.sin(theta) * vy) / max(np.hypot(vx, vy), 1e-6),
+                     float(cloth_outside[r, c]), float(target[path_r[-1], path_c[-1]]), outside[r, c] / radius])
     return np.asarray(rows, np.float64)
 
 
@@ -127,17 +148,36 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, action="append", default=[],
                         help="an action-field checkpoint whose score ranks too (repeat)")
     parser.add_argument("--val-fraction", type=float, default=0.3, help="share of seeds held out (training's draw)")
-    parser.add_argument("--label", choices=("coverage_delta", "view_coverage_delta"), default="coverage_delta",
-                        help="the gain to rank by: the projected area's change, or the coverage the camera sees")
+    parser.add_argument("--label", choices=("coverage_delta", "view_coverage_delta", "iou_delta"),
+                        default="coverage_delta", help="the gain to rank by: the projected area's change, the "
+                        "coverage the camera sees, or the IoU with the scene's target (alignment; adds the "
+                        "pull's features relative to the target)")
+    parser.add_argument("--steps", type=step_range, help="held-out states reached after LO-HI actions only, e.g. 15-35 "
+                        "(the rankers still learn from every training state)")
+    parser.add_argument("--rollout", choices=ROLLOUTS, help="held-out states of this rollout only (who took the "
+                        "actions before them)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     store = DataStore.open(args.store)
     scenes, samples = store.read_scenes(), store.read_samples()
     X, gain, state = pull_features(scenes, samples), samples[args.label].astype(np.float64), samples["scene"]
+    aligning = args.label == "iou_delta"
+    if aligning:
+        if "target" not in scenes:
+            raise SystemExit(f"{args.store} keeps no target masks; --label iou_delta needs an alignment store")
+        names = FEATURES + TARGET_FEATURES
+        X = np.hstack([X, target_features(scenes, samples)])
+    else:
+        names = FEATURES
     if not np.isfinite(gain).all():
         raise SystemExit(f"{args.store} has no {args.label} label (a store made before Dec 18); use --label coverage_delta")
-    val = held_out(scenes["seed"], args.val_fraction, 0)[state]
-    rankers = {name: X[:, k] for k, name in enumerate(FEATURES)}
+    held = held_out(scenes["seed"], args.val_fraction, 0)[state]  # rankers learn from the other seeds only
+    val = held.copy()
+    if args.steps:
+        val &= (scenes["step"][state] >= args.steps[0]) & (scenes["step"][state] <= args.steps[1])
+    if args.rollout:
+        val &= scenes["rollout"][state] == ROLLOUTS.index(args.rollout)
+    rankers = {name: X[:, k] for k, name in enumerate(names)}
     rankers["-depth"] = -X[:, FEATURES.index("depth")]
     if store.has_heights:
         H = height_features(scenes["height"], samples)
@@ -149,7 +189,7 @@ def main() -> None:
         def boosted(features: np.ndarray) -> np.ndarray:
             model = HistGradientBoostingRegressor(max_iter=300, learning_rate=0.05, max_leaf_nodes=15,
                                                   min_samples_leaf=40, random_state=0)
-            return model.fit(features[~val], gain[~val]).predict(features)
+            return model.fit(features[~held], gain[~held]).predict(features)
 
         rankers["boosting (all features)"] = boosted(X)
         if store.has_heights:
@@ -174,13 +214,36 @@ def main() -> None:
     lines.append("| the state's mean | " + " | ".join(f"— / {m:+.4f}" for m in mean) + " |")
     comparisons = [("boosting (all features and the heights)", "boosting (all features)"),
                    ("height_at_start", "outwardness"), ("height_at_start", "heuristic_score"),
-                   ("boosting (all features)", "outwardness")]
+                   ("boosting (all features)", "outwardness"), ("boosting (all features)", "toward_target")]
     comparisons = [(a, b) for a, b in comparisons if a in rankers and b in rankers]
     for set_name, rows in sets if comparisons else ():
         lines += ["", f"Paired, the gain one ranker picks minus another's (among {set_name}):", ""]
         lines += [f"- {paired_line(f'{a} against {b}', rankers[a], rankers[b], gain, state, rows)}"
                   for a, b in comparisons]
-    lines += ["", "Uniform pulls of all states (their length drawn at random) that point outward (outwardness > 0.9), "
+    if not aligning:  # lengths of outward pulls: a smoothing question
+        lines += _outward_lengths(X, gain, samples)
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        command = " ".join([f"python bench/pull_predictability.py --store {args.store}"]
+                           + [f"--checkpoint {c}" for c in args.checkpoint] + [f"--val-fraction {args.val_fraction:g}"]
+                           + ([f"--label {args.label}"] if args.label != "coverage_delta" else [])
+                           + ([f"--steps {args.steps[0]}-{args.steps[1]}"] if args.steps else [])
+                           + ([f"--rollout {args.rollout}"] if args.rollout else []))
+        args.out.write_text(f"$ {command}\n\n{text}\n")
+
+
+def step_range(text: str) -> tuple[int, int]:
+    lo, sep, hi = text.partition("-")
+    if not (sep and lo.isdigit() and hi.isdigit() and int(lo) <= int(hi)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not LO-HI (two whole numbers, LO <= HI, e.g. 15-35)")
+    return int(lo), int(hi)
+
+
+def _outward_lengths(X: np.ndarray, gain: np.ndarray, samples: dict[str, np.ndarray]) -> list[str]:
+    """The mean gain of the uniform pulls that point outward, by length; the proposers' median lengths."""
+    lines = ["", "Uniform pulls of all states (their length drawn at random) that point outward (outwardness > 0.9), "
               "by length in garment radii:", "", "| length | pulls | mean gain ± s.e. |", "| --- | --- | --- |"]
     length = X[:, FEATURES.index("length")]
     outward = (samples["proposer"] == PROPOSERS.index("random")) & (X[:, FEATURES.index("outwardness")] > 0.9)
@@ -191,14 +254,7 @@ def main() -> None:
     medians = {name: np.median(length[samples["proposer"] == PROPOSERS.index(name)]) for name in ("action_field", "heuristic")}
     lines.append("Median length of the action field's proposals {action_field:.2f}, of the heuristic's {heuristic:.2f} "
                  "radii.".format(**medians))
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        command = " ".join([f"python bench/pull_predictability.py --store {args.store}"]
-                           + [f"--checkpoint {c}" for c in args.checkpoint] + [f"--val-fraction {args.val_fraction:g}"]
-                           + ([f"--label {args.label}"] if args.label != "coverage_delta" else []))
-        args.out.write_text(f"$ {command}\n\n{text}\n")
+    return lines
 
 
 if __name__ == "__main__":
