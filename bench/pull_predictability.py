@@ -11,7 +11,9 @@ it points, the heuristic's score at its start, ...), gradient boosting on all of
 not a dependency of the project: `pip install scikit-learn`), and the score of each --checkpoint at the
 pull's start pixel (one-image pass). A store made with height maps (`robot-app data expert --heights`) adds
 features of the cloth's height above the table under the pull and a boosting row that sees them too: whether
-the depth image tells more of a pull's gain than the colour image's outline does.
+the depth image tells more of a pull's gain than the colour image's outline does. ``--label iou_delta`` ranks an
+alignment store's pulls by their IoU change with the scene's target, with features of the pull relative to the
+target; ``--steps`` and ``--rollout`` keep only the held-out states reached after so many actions, or by whom.
 """
 
 from __future__ import annotations
@@ -177,6 +179,8 @@ def main() -> None:
         val &= (scenes["step"][state] >= args.steps[0]) & (scenes["step"][state] <= args.steps[1])
     if args.rollout:
         val &= scenes["rollout"][state] == ROLLOUTS.index(args.rollout)
+    if not val.any():
+        raise SystemExit(f"{args.store} has no held-out state with these --steps / --rollout; widen them")
     rankers = {name: X[:, k] for k, name in enumerate(names)}
     rankers["-depth"] = -X[:, FEATURES.index("depth")]
     if store.has_heights:
