@@ -139,9 +139,15 @@ def main() -> None:
     results = args.out / "results.jsonl"
     done = {json.loads(line)["seed"] for line in results.read_text().splitlines()} if results.exists() else set()
     seeds = [s for s in range(args.first_seed, args.first_seed + args.scenes) if s not in done]
-    (args.out / "config.json").write_text(json.dumps(
-        {"task": "align", "physics_version": PHYSICS_VERSION, "policies": [NAME], "after": args.after,
-         "stores": [str(s) for s in stores], "scenes": args.scenes, "first_seed": args.first_seed}, indent=2))
+    settings = {"task": "align", "physics_version": PHYSICS_VERSION, "policies": [NAME], "after": args.after,
+                "stores": [str(s) for s in stores]}
+    config = args.out / "config.json"
+    if done and json.loads(config.read_text()) != settings:
+        raise SystemExit(f"{args.out} holds trials made with other settings ({config}); choose another --out")
+    config.write_text(json.dumps(settings, indent=2))
+    if not seeds:
+        print(f"{args.out}: all {args.scenes} scenes are done")
+        return
     ranker = train_ranker(stores)
     print(f"ranker trained on {', '.join(map(str, stores))}; {len(seeds)} scenes to run", flush=True)
     with mp.get_context("spawn").Pool(args.workers, initializer=_init, initargs=(ranker,)) as pool:
