@@ -83,6 +83,7 @@ class RankedCandidates:
 
 
 _RANKER = None
+_FIELD = None  # the alignment model, loaded once a worker
 
 
 def _init(ranker) -> None:
@@ -90,15 +91,16 @@ def _init(ranker) -> None:
 
     import torch
 
-    global _RANKER
+    from policies.registry import make_policy
+
+    global _RANKER, _FIELD
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
-    _RANKER = ranker
+    _RANKER, _FIELD = ranker, make_policy("action_field", task="align")
 
 
 def run_seed(seed: int, out: Path, after: int) -> dict:
     from policies.align_heuristic import AlignHeuristicPolicy
-    from policies.registry import make_policy
     from robot_app.oracle import OracleConfig, Proposer, camera_d_range_px, policy_pixel_px
     from robot_app.sim_setup import make_sim_cell
     from robot_app.trial_setup import SimTrialSetup, runner_on_cell
@@ -107,10 +109,9 @@ def run_seed(seed: int, out: Path, after: int) -> dict:
 
     spec = PolicyImageSpec()
     cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
-    field_policy = make_policy("action_field", task="align")
-    proposer = Proposer(OracleConfig(seed=0), field_policy, AlignHeuristicPolicy(), camera_d_range_px(cell, spec))
+    proposer = Proposer(OracleConfig(seed=0), _FIELD, AlignHeuristicPolicy(), camera_d_range_px(cell, spec))
     proposer.reseed(seed)
-    policy = RankedCandidates(field_policy, proposer, _RANKER, spec, policy_pixel_px(cell, spec), after)
+    policy = RankedCandidates(_FIELD, proposer, _RANKER, spec, policy_pixel_px(cell, spec), after)
     setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400, task="align")
     stop = StopRule.for_alignment(36, 0.01, 10)
     row = {"policy": NAME, "category": "long_sleeve", "difficulty": "hard", "seed": seed}
