@@ -37,6 +37,8 @@ appending truncates anything beyond (a generation killed mid-scene).
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -131,6 +133,23 @@ class DataStore:
                                   f"{'with' if store.has_heights else 'without'} --heights or choose another --out")
             store._truncate_to_committed()
             return store
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise ConfigError(f"{path} is not a data store (no zarr.json) and is not an empty folder; choose another "
+                              "--out or empty it")
+        # Built beside its place and moved in whole, so that a reader (or a resumed run after a crash) never
+        # finds a zarr.json without its format and counts.
+        path.parent.mkdir(parents=True, exist_ok=True)
+        building = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+        try:
+            cls._build_empty(building, height, width, attrs, after_masks, heights)
+            building.replace(path)  # an empty folder at the path is replaced; rename is atomic on one filesystem
+        except BaseException:
+            shutil.rmtree(building, ignore_errors=True)
+            raise
+        return cls(path, zarr.open_group(str(path), mode="a"))
+
+    @staticmethod
+    def _build_empty(path: Path, height: int, width: int, attrs: dict, after_masks: bool, heights: bool) -> None:
         group = zarr.open_group(str(path), mode="w")
         chunk = 64
         group.create_array("scenes/rgb", shape=(0, height, width, 3), chunks=(chunk, height, width, 3), dtype="uint8")
@@ -145,7 +164,6 @@ class DataStore:
         for name, (tail, dtype) in _SAMPLE_FIELDS.items():
             group.create_array(f"samples/{name}", shape=(0, *tail), chunks=(4096, *tail), dtype=dtype)
         group.attrs.update({**attrs, "format_version": FORMAT_VERSION, "committed": {"scenes": 0, "samples": 0}})
-        return cls(path, group)
 
     @classmethod
     def open(cls, path: Path, mode: str = "r") -> "DataStore":

@@ -82,7 +82,7 @@ def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | N
     """The scenes and samples of several stores as one (each sample's scene index shifted).
 
     Target masks: a store without them gets them from ``target_provider``; without one, a mix of stores
-    with and without targets reads as having none.
+    with and without targets reads as having none, and a mix with and without height maps as having none.
     """
     shapes = {store.image_shape for store in stores}
     if len(shapes) > 1:
@@ -96,9 +96,12 @@ def read_stores(stores: Sequence[DataStore], target_provider: TargetProvider | N
     for store, (scenes, _) in zip(stores, parts):
         if "target" not in scenes and target_provider is not None:
             scenes["target"] = target_provider(scenes["seed"], scenes["category"], store.image_shape)
-    if not all("target" in scenes for scenes, _ in parts):
-        for scenes, _ in parts:
-            scenes.pop("target", None)
+    # A field that some stores keep and others do not (targets, height maps) is left out of the join: a model
+    # that needs heights is refused by TrainingData first, and targets come from target_provider.
+    common = set.intersection(*(set(scenes) for scenes, _ in parts))
+    for scenes, _ in parts:
+        for key in set(scenes) - common:
+            scenes.pop(key)
     # One store may hold several states of one seed (a rollout); two stores must not share a seed.
     seeds = np.concatenate([np.unique(scenes["seed"]) for scenes, _ in parts])
     if len(np.unique(seeds)) < len(seeds):

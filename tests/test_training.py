@@ -55,6 +55,30 @@ def test_store_appends_scenes_with_no_samples_and_truncates_a_half_written_scene
         DataStore.create_or_open(tmp_path / "d", 64, 64, {})
 
 
+def test_a_new_store_appears_whole_and_a_folder_of_other_files_is_refused_untouched(tmp_path, monkeypatch):
+    seen_while_building = []
+    build = DataStore._build_empty
+
+    def watching_build(path, *args):
+        build(path, *args)
+        seen_while_building.append((tmp_path / "d" / "zarr.json").exists())
+
+    monkeypatch.setattr(DataStore, "_build_empty", staticmethod(watching_build))
+    (tmp_path / "d").mkdir()  # an empty folder made beforehand is taken
+    store = DataStore.create_or_open(tmp_path / "d", 96, 128, {"note": "x"})
+    assert seen_while_building == [False]  # no reader sees a zarr.json before its format and counts exist
+    assert DataStore.open(tmp_path / "d").format_version == store.format_version
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]  # nothing left beside it
+
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("keep me")
+    with pytest.raises(ConfigError, match="not a data store"):
+        DataStore.create_or_open(tmp_path / "other", 96, 128, {})
+    assert (tmp_path / "other" / "notes.txt").read_text() == "keep me"
+    with pytest.raises(ConfigError, match="not a data store"):
+        DataStore.create_or_open(tmp_path / "other" / "notes.txt", 96, 128, {})  # a file, not a folder
+
+
 def test_held_out_scenes_stay_held_out_when_the_store_grows(tmp_path):
     from policies.training_data import held_out
 
@@ -722,6 +746,10 @@ def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from
     assert "the cloth's height above the table" in (tmp_path / "card.md").read_text()
     with pytest.raises(ConfigError, match="has none: generate with `robot-app data expert --heights`"):
         train([tmp_path / "heights", synthetic_store], tmp_path / "mixed", config, progress=lambda _: None)
+    # A colour-only model trains on a store with heights beside one without.
+    mixed = TrainingData([DataStore.open(tmp_path / "heights"), DataStore.open(synthetic_store)],
+                         TrainConfig(epochs=1, batch_size=8, threads=1))
+    assert mixed.network_images(np.arange(12)).shape == (12, 96, 128, 3)
     # A colour-only run from it starts from what it gives a flat cloth, and says so.
     said: list[str] = []
     colour = train(tmp_path / "heights", tmp_path / "again", TrainConfig(epochs=1, batch_size=8, threads=1),
