@@ -5,7 +5,8 @@
 
 The alignment model plateaus on piles it has not unfolded (final coverage 0.67 where the smoothing model reaches
 0.70 in 10 actions): this hands the first ``--smooth`` actions to the shipped smoothing model, which was trained on
-four times the data, and the rest of the 36 to the shipped alignment model. Scenes, stop rule and rows are
+four times the data, and the rest of the 36 to the shipped alignment model (a staged policy of Dec 21 that did
+this by a stop rule ended behind: docs/alignment.md, "Smoothing first"). Scenes, stop rule and rows are
 ``robot-app eval --task align``'s, so the folder pairs with its folders (an experiment, not a policy of the product).
 """
 
