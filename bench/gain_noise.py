@@ -18,6 +18,7 @@ gain is the change of the true IoU with the target (the alignment oracle's objec
 from __future__ import annotations
 
 import argparse
+import shutil
 import statistics
 from pathlib import Path
 
@@ -31,6 +32,19 @@ from policies.heuristic import HeuristicPolicy
 from robot_app.oracle import nudged, policy_pixel_px
 
 
+def nudged_outcomes(trier, pulls: list, rng: np.random.Generator, pixel_px: float, nudges: int, scale: float
+                    ) -> list[list]:
+    """Per pull, its outcome as given then its ``nudges`` nudged copies', all from the trier's state; a pull any of
+    whose tries was refused is left out."""
+    out = []
+    for pull in pulls:
+        tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
+        outcomes = trier.try_all([(a, 0) for a in tries])
+        if len(outcomes) == len(tries):
+            out.append(outcomes)
+    return out
+
+
 def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: HeuristicPolicy, scale: float = 1.0
                 ) -> list[list[float]] | None:
     """Per candidate pull: its gain as given, then its nudges' gains (None if the crumple diverged)."""
@@ -39,15 +53,8 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
             frame, mask = scene.frame, scene.mask
             pixel_px = policy_pixel_px(scene.cell)
             pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
-            trier = scene.trier()
-            rng = np.random.default_rng([seed, 5])
-            out = []
-            for pull in pulls:
-                tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
-                outcomes = trier.try_all([(a, 0) for a in tries])
-                if len(outcomes) == len(tries):
-                    out.append([o.coverage_delta for o in outcomes])
-            return out
+            outcomes = nudged_outcomes(scene.trier(), pulls, np.random.default_rng([seed, 5]), pixel_px, nudges, scale)
+            return [[o.coverage_delta for o in tries] for tries in outcomes]
     except SimulationError:
         return None
 
@@ -76,19 +83,17 @@ def align_state_gains(seed: int, after: int, nudges: int, scale: float, field, h
         heuristic.set_target(target)
         camera = MockCamera(cell)
         camera.connect()
-        frame, mask = camera.capture(), camera.ground_truth_mask()
-        pixel_px = policy_pixel_px(cell)
-        pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
-        mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
-        trier = PullTrier(cell, OracleArm(cell), mapper, 3.0,
-                          MaskObjective(camera.ground_truth_mask, lambda m: iou(m, target)))
-        rng = np.random.default_rng([seed, 5])
-        out = []
-        for pull in pulls:
-            tries = [pull] + [nudged(pull, rng, pixel_px, scale) for _ in range(nudges)]
-            outcomes = trier.try_all([(a, 0) for a in tries])
-            if len(outcomes) == len(tries):
-                out.append([o.gain for o in outcomes])
+        try:
+            frame, mask = camera.capture(), camera.ground_truth_mask()
+            pixel_px = policy_pixel_px(cell)
+            pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
+            mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
+            trier = PullTrier(cell, OracleArm(cell), mapper, 3.0,
+                              MaskObjective(camera.ground_truth_mask, lambda m: iou(m, target)))
+            outcomes = nudged_outcomes(trier, pulls, np.random.default_rng([seed, 5]), pixel_px, nudges, scale)
+            out = [[o.gain for o in tries] for tries in outcomes]
+        finally:
+            camera.disconnect()
         print(f"seed {seed}: IoU {result.ious[0]:.3f} -> {result.ious[-1]:.3f} after {result.actions} actions",
               flush=True)
         return out
@@ -106,6 +111,8 @@ def main() -> None:
     parser.add_argument("--after", type=int, default=15, help="align: the model's actions before the state tried")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    if args.task == "align" and args.after < 1:
+        parser.error("--after must be 1 or more: the state tried is the one after that many of the model's actions")
     if args.task == "align":
         import tempfile
 
@@ -137,6 +144,8 @@ def main() -> None:
         lines.append(f"seed {seed}: gains as given {np.round(g[:, 0], 3).tolist()}; sd over nudges of each pull "
                      f"{np.round(g.std(axis=1, ddof=1), 3).tolist()}")
         print(lines[-1], flush=True)
+    if args.task == "align":
+        shutil.rmtree(trials, ignore_errors=True)  # the trials' records were only the way to the states
     summary = [
         f"{len(within)} hard long sleeves at {state}, {args.nudges} nudges per pull (start +-{args.scale:g} "
         f"policy px, +-{3 * args.scale:g} deg, +-{3 * args.scale:g} %), "

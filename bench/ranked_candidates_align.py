@@ -16,13 +16,12 @@ folder pairs with its folders. Needs scikit-learn (not a dependency: ``pip insta
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing as mp
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
 from bench.pull_predictability import pull_features, target_features
 from policies.base import PolicyDecision, PullAction
 from policies.geometry import PolicyImageSpec
@@ -103,29 +102,16 @@ def run_seed(seed: int, out: Path, after: int) -> dict:
     from policies.align_heuristic import AlignHeuristicPolicy
     from robot_app.oracle import OracleConfig, Proposer, camera_d_range_px, policy_pixel_px
     from robot_app.sim_setup import make_sim_cell
-    from robot_app.trial_setup import SimTrialSetup, runner_on_cell
-    from trials.runner import TrialConfig
-    from trials.stopping import StopRule
 
     spec = PolicyImageSpec()
     cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
     proposer = Proposer(OracleConfig(seed=0), _FIELD, AlignHeuristicPolicy(), camera_d_range_px(cell, spec))
     proposer.reseed(seed)
     policy = RankedCandidates(_FIELD, proposer, _RANKER, spec, policy_pixel_px(cell, spec), after)
-    setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400, task="align")
-    stop = StopRule.for_alignment(36, 0.01, 10)
-    row = {"policy": NAME, "category": "long_sleeve", "difficulty": "hard", "seed": seed}
-    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"long_sleeve_hard_{seed}_{NAME}",
-                            TrialConfig(stop=stop, rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
-                            echo=lambda _: None)
-    result = runner.run()
-    return {**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
-            "ious": result.ious}
+    return alignment_trial_row(cell, seed, policy, NAME, out)
 
 
 def main() -> None:
-    from mock_hardware.physics import PHYSICS_VERSION
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", type=Path, action="append", default=[],
                         help="alignment store(s) the ranker learns from (default data/long_sleeve_align_expert)")
@@ -136,27 +122,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("results/evaluations/align_ranked"))
     args = parser.parse_args()
     stores = args.store or [Path("data/long_sleeve_align_expert")]
-    args.out.mkdir(parents=True, exist_ok=True)
-    results = args.out / "results.jsonl"
-    done = {json.loads(line)["seed"] for line in results.read_text().splitlines()} if results.exists() else set()
-    seeds = [s for s in range(args.first_seed, args.first_seed + args.scenes) if s not in done]
-    settings = {"task": "align", "physics_version": PHYSICS_VERSION, "policies": [NAME], "after": args.after,
-                "stores": [str(s) for s in stores]}
-    config = args.out / "config.json"
-    if done and json.loads(config.read_text()) != settings:
-        raise SystemExit(f"{args.out} holds trials made with other settings ({config}); choose another --out")
-    config.write_text(json.dumps(settings, indent=2))
+    seeds = seeds_to_run(args.out, args.first_seed, args.scenes,
+                         {"policies": [NAME], "after": args.after, "stores": [str(s) for s in stores]})
     if not seeds:
         print(f"{args.out}: all {args.scenes} scenes are done")
         return
     ranker = train_ranker(stores)
     print(f"ranker trained on {', '.join(map(str, stores))}; {len(seeds)} scenes to run", flush=True)
-    with mp.get_context("spawn").Pool(args.workers, initializer=_init, initargs=(ranker,)) as pool:
-        for row in pool.imap_unordered(_run, [(s, args.out, args.after) for s in seeds]):
-            with results.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
-            print(f"seed {row['seed']}: IoU {row['ious'][0]:.3f} -> {row['ious'][-1]:.3f} in {row['actions']} actions",
-                  flush=True)
+    run_in_pool(args.out, [(s, args.out, args.after) for s in seeds], _run, args.workers, _init, (ranker,))
 
 
 def _run(job: tuple[int, Path, int]) -> dict:

@@ -13,13 +13,12 @@ this by a stop rule ended behind: docs/alignment.md, "Smoothing first"). Scenes,
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing as mp
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
 from policies.base import PolicyDecision
 
 NAME = "smooth_then_align"
@@ -69,25 +68,11 @@ def _init(smooth_actions: int) -> None:
 
 def run_seed(seed: int, out: Path) -> dict:
     from robot_app.sim_setup import make_sim_cell
-    from robot_app.trial_setup import SimTrialSetup, runner_on_cell
-    from trials.runner import TrialConfig
-    from trials.stopping import StopRule
 
-    cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
-    setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400, task="align")
-    stop = StopRule.for_alignment(36, 0.01, 10)
-    row = {"policy": NAME, "category": "long_sleeve", "difficulty": "hard", "seed": seed}
-    runner = runner_on_cell(cell, setup, _POLICY, out / "trials" / f"long_sleeve_hard_{seed}_{NAME}",
-                            TrialConfig(stop=stop, rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
-                            echo=lambda _: None)
-    result = runner.run()
-    return {**row, "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
-            "ious": result.ious}
+    return alignment_trial_row(make_sim_cell("long_sleeve", None, "hard", seed, 400), seed, _POLICY, NAME, out)
 
 
 def main() -> None:
-    from mock_hardware.physics import PHYSICS_VERSION
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--smooth", type=int, default=10, help="actions of the smoothing model before alignment's")
     parser.add_argument("--scenes", type=int, default=30)
@@ -95,21 +80,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/evaluations/align_smooth10"))
     args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
-    results = args.out / "results.jsonl"
-    done = {json.loads(line)["seed"] for line in results.read_text().splitlines()} if results.exists() else set()
-    seeds = [s for s in range(args.first_seed, args.first_seed + args.scenes) if s not in done]
-    settings = {"task": "align", "physics_version": PHYSICS_VERSION, "policies": [NAME], "smooth": args.smooth}
-    config = args.out / "config.json"
-    if done and json.loads(config.read_text()) != settings:
-        raise SystemExit(f"{args.out} holds trials made with other settings ({config}); choose another --out")
-    config.write_text(json.dumps(settings, indent=2))
-    with mp.get_context("spawn").Pool(args.workers, initializer=_init, initargs=(args.smooth,)) as pool:
-        for row in pool.imap_unordered(_run, [(s, args.out) for s in seeds]):
-            with results.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
-            print(f"seed {row['seed']}: IoU {row['ious'][0]:.3f} -> {row['ious'][-1]:.3f} in {row['actions']} actions",
-                  flush=True)
+    seeds = seeds_to_run(args.out, args.first_seed, args.scenes, {"policies": [NAME], "smooth": args.smooth})
+    run_in_pool(args.out, [(s, args.out) for s in seeds], _run, args.workers, _init, (args.smooth,))
 
 
 def _run(job: tuple[int, Path]) -> dict:

@@ -65,7 +65,8 @@ def main() -> None:
     shown = list(range(0, len(steps) - 1, max(args.every, 1)))[: args.panels]
     measure = "iou" if args.task == "align" else "coverage"
     n = len(shown)
-    fig, axes = plt.subplots(1, n + 1, figsize=(3.2 * (n + 1), 3.0))
+    fig, axes = plt.subplots(1, n + 1, figsize=(3.2 * (n + 1), 3.0), squeeze=False)
+    axes = axes[0]  # a row of axes, also for a trial that made no action
     for ax, i in zip(axes, shown):
         ax.imshow(camera.frames[i])
         if runner.target_mask is not None:
