@@ -25,11 +25,21 @@ from pathlib import Path
 import numpy as np
 
 from bench.report import print_and_keep
-from bench.scene import fresh_crumple
+from bench.scene import FreshScene, fresh_crumple
+from calibration.table_mapping import TableMapper
 from mock_hardware.cell import SimulationError
 from policies.action_field import ActionFieldPolicy
+from policies.base import tell_table
 from policies.heuristic import HeuristicPolicy
 from robot_app.oracle import nudged, policy_pixel_px
+
+
+def candidate_pulls(scene: FreshScene, field, heuristic) -> list:
+    """The pulls tried at a state: the action field's top four and the heuristic's top two."""
+    mapper = TableMapper(scene.camera.intrinsics, scene.camera.T_base_camera)
+    tell_table(field, mapper.T_base_camera, mapper.plane)  # the shipped smoothing model reads the cloth's height
+    return (field.act(scene.frame, scene.mask, k=4).candidates[:4]
+            + heuristic.act(scene.frame, scene.mask, k=2).candidates[:2])
 
 
 def nudged_outcomes(trier, pulls: list, rng: np.random.Generator, pixel_px: float, nudges: int, scale: float
@@ -50,10 +60,8 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
     """Per candidate pull: its gain as given, then its nudges' gains (None if the crumple diverged)."""
     try:
         with fresh_crumple(seed) as scene:
-            frame, mask = scene.frame, scene.mask
-            pixel_px = policy_pixel_px(scene.cell)
-            pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
-            outcomes = nudged_outcomes(scene.trier(), pulls, np.random.default_rng([seed, 5]), pixel_px, nudges, scale)
+            outcomes = nudged_outcomes(scene.trier(), candidate_pulls(scene, field, heuristic),
+                                       np.random.default_rng([seed, 5]), policy_pixel_px(scene.cell), nudges, scale)
             return [[o.coverage_delta for o in tries] for tries in outcomes]
     except SimulationError:
         return None
@@ -62,10 +70,9 @@ def scene_gains(seed: int, nudges: int, field: ActionFieldPolicy, heuristic: Heu
 def align_state_gains(seed: int, after: int, nudges: int, scale: float, field, heuristic, folder: Path
                       ) -> list[list[float]] | None:
     """As ``scene_gains`` for alignment: IoU gains at the state the alignment model reaches after ``after`` actions."""
-    from calibration.table_mapping import TableMapper
     from mock_hardware.drivers import MockCamera
     from policies.targets import iou
-    from robot_app.oracle import MaskObjective, OracleArm, PullTrier
+    from robot_app.oracle import MaskObjective
     from robot_app.sim_setup import make_sim_cell
     from robot_app.trial_setup import SimTrialSetup, runner_on_cell
     from trials.runner import TrialConfig
@@ -84,13 +91,10 @@ def align_state_gains(seed: int, after: int, nudges: int, scale: float, field, h
         camera = MockCamera(cell)
         camera.connect()
         try:
-            frame, mask = camera.capture(), camera.ground_truth_mask()
-            pixel_px = policy_pixel_px(cell)
-            pulls = field.act(frame, mask, k=4).candidates[:4] + heuristic.act(frame, mask, k=2).candidates[:2]
-            mapper = TableMapper(camera.intrinsics, camera.T_base_camera)
-            trier = PullTrier(cell, OracleArm(cell), mapper, 3.0,
-                              MaskObjective(camera.ground_truth_mask, lambda m: iou(m, target)))
-            outcomes = nudged_outcomes(trier, pulls, np.random.default_rng([seed, 5]), pixel_px, nudges, scale)
+            scene = FreshScene(cell, camera, camera.capture(), camera.ground_truth_mask())
+            trier = scene.trier(MaskObjective(camera.ground_truth_mask, lambda m: iou(m, target)))
+            outcomes = nudged_outcomes(trier, candidate_pulls(scene, field, heuristic), np.random.default_rng([seed, 5]),
+                                       policy_pixel_px(cell), nudges, scale)
             out = [[o.gain for o in tries] for tries in outcomes]
         finally:
             camera.disconnect()
