@@ -15,10 +15,10 @@ from robot_app.cli_options import GarmentOpt, VerticesOpt
 bench_app = typer.Typer(help="Benchmarks that print figures.", no_args_is_help=True)
 @bench_app.command("sim")
 def bench_sim(
-    samples: Annotated[int, typer.Option(help="Labelled samples per worker.")] = 10,
+    samples: Annotated[int, typer.Option(help="Labelled samples per worker.", min=1)] = 10,
     garment: GarmentOpt = "long_sleeve",
     vertices: VerticesOpt = 400,
-    workers: Annotated[int, typer.Option(help="Also time this many parallel workers (0: skip).")] = 2,
+    workers: Annotated[int, typer.Option(help="Also time this many parallel workers (0: skip).", min=0)] = 2,
 ) -> None:
     """Time crumpling, pulls, renders and labelled samples on this machine."""
     from bench.sim import run_benchmark
@@ -29,7 +29,7 @@ def bench_sim(
 @bench_app.command("kinematics")
 def bench_kinematics(
     model: Annotated[str, typer.Option(help="ur3e, ur5e, ur10e or ur16e.")] = "ur10e",
-    pulls: Annotated[int, typer.Option(help="Random pulls to check.")] = 50,
+    pulls: Annotated[int, typer.Option(help="Random pulls to check.", min=1)] = 50,
 ) -> None:
     """Time the reachability check of one pull (its four poses) in milliseconds."""
     import statistics
@@ -61,7 +61,7 @@ def bench_policy(
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     untrained: Annotated[bool, typer.Option(help="Time an untrained network of the default configuration instead.")] = False,
     threads: Annotated[str, typer.Option(help="Comma-separated thread counts to time.")] = "1",
-    repeats: Annotated[int, typer.Option(help="Timed decisions per case.")] = 30,
+    repeats: Annotated[int, typer.Option(help="Timed decisions per case.", min=1)] = 30,
     backends: Annotated[str, typer.Option(help="Comma-separated runtimes to time side by side: torch, openvino.")] = "torch,openvino",
     sam_checkpoint: Annotated[Optional[Path], typer.Option(help="Spatial-action-map checkpoint (default: the shipped one, else untrained).")] = None,
 ) -> None:
@@ -145,7 +145,7 @@ def bench_policy(
 @bench_app.command("backends")
 def bench_backends(
     store: Annotated[Path, typer.Option(help="Data store whose held-out images the decisions are compared on.")],
-    images: Annotated[int, typer.Option(help="Held-out images to compare on.")] = 200,
+    images: Annotated[int, typer.Option(help="Held-out images to compare on.", min=1)] = 200,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     int8: Annotated[bool, typer.Option(help="Also OpenVINO int8 (NNCF, calibrated on 200 training images of the store).")] = False,
     split: Annotated[str, typer.Option(help="val: the store's held-out scenes (for a model trained on it); all: every scene (for a model trained on other data).")] = "val",

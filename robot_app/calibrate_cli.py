@@ -50,7 +50,7 @@ def board_cmd(
     marker_mm: Annotated[float, typer.Option(help="ArUco marker side, mm.")] = 30.0,
     dictionary: Annotated[str, typer.Option(help="OpenCV ArUco dictionary.")] = "DICT_5X5_100",
     margin_mm: Annotated[float, typer.Option(help="White margin around the board, mm.")] = 10.0,
-    dpi: Annotated[int, typer.Option(help="Raster resolution of the board image.")] = 600,
+    dpi: Annotated[int, typer.Option(help="Raster resolution of the board image.", min=72)] = 600,
 ) -> None:
     """Write a printable ChArUco board at exact millimetre scale (print at 100 %)."""
     from calibration.board import BoardSpec, write_board
@@ -92,7 +92,7 @@ def hand_eye_cmd(
     out: Annotated[Path, typer.Option(help="Calibration file to write.")] = Path("calibration.json"),
     cell: CellOpt = "sim",
     auto: Annotated[bool, typer.Option(help="Plan N diverse reachable poses and move there slowly (after you confirm).")] = False,
-    poses: Annotated[int, typer.Option(help="Poses to collect.")] = 12,
+    poses: Annotated[int, typer.Option(help="Poses to collect (hand-eye solving needs at least 5).", min=5)] = 12,
     mode: Annotated[str, typer.Option(help="eye-to-hand (camera fixed, board on the tool) or eye-in-hand.")] = "eye-to-hand",
     board: BoardFileOpt = None,
     views: Annotated[Path, typer.Option(help="Folder for the detection images, poses.json and calibration.rrd.")] = Path("calibration_run"),

@@ -56,7 +56,7 @@ def camera_record(
 def camera_background(
     out: Annotated[Path, typer.Option(help="Where to save the empty-table model (.npz).")],
     serial: Annotated[Optional[str], typer.Option(help="Device serial (default: the only one).")] = None,
-    frames: Annotated[int, typer.Option(help="Frames to average (depth holes are ignored).")] = 15,
+    frames: Annotated[int, typer.Option(help="Frames to average (depth holes are ignored).", min=1)] = 15,
 ) -> None:
     """Capture the empty table once, for garment segmentation on the real cell."""
     from drivers.realsense import RealSenseCamera, RealSenseConfig

@@ -12,10 +12,10 @@ from robot_app.long_jobs import stops_cleanly
 
 data_app = typer.Typer(help="Training data from the simulated cell.", no_args_is_help=True)
 StoreOutOpt = Annotated[Path, typer.Option(help="Zarr store to create or extend (resumes where it stopped).")]
-StartSeedOpt = Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).")]
+StartSeedOpt = Annotated[int, typer.Option(help="First scene seed (training seeds are < 1,000,000).", min=0)]
 CategoriesOpt = Annotated[str, typer.Option(help="Comma-separated garment categories, or 'all'.")]
 HardFractionOpt = Annotated[float, typer.Option(help="Share of scenes crumpled hard (the rest easy).")]
-WorkersOpt = Annotated[int, typer.Option(help="Worker processes on this machine.")]
+WorkersOpt = Annotated[int, typer.Option(help="Worker processes on this machine.", min=1)]
 RayAddressOpt = Annotated[Optional[str], typer.Option(
     help="Run the scenes on a Ray cluster ('auto', 'ray://head:10001'), or 'local' for a Ray instance started here "
          "with --workers CPUs.")]
@@ -47,10 +47,10 @@ def _progress_bar(scenes: int, what: str):
 @data_app.command("generate")
 def data_generate(
     out: StoreOutOpt,
-    scenes: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    scenes: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).", min=1)] = 100,
     start_seed: StartSeedOpt = 0,
     categories: CategoriesOpt = "long_sleeve",
-    pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.")] = 12,
+    pulls_per_scene: Annotated[int, typer.Option(help="Random pulls tried from each crumpled scene.", min=1)] = 12,
     hard_fraction: HardFractionOpt = 0.7,
     outward_fraction: Annotated[float, typer.Option(help="Share of pulls aimed within --outward-spread-deg of outward (centroid to start) instead of uniformly; 0 is the paper's uniform sampling.")] = 0.0,
     outward_spread_deg: Annotated[float, typer.Option(help="Half-width of the outward (and target-aimed) pulls' direction range, degrees.")] = 60.0,
@@ -59,8 +59,8 @@ def data_generate(
     after_masks: Annotated[bool, typer.Option(help="Keep the garment mask after every pull (IoU labels for any target, later).")] = False,
     workers: WorkersOpt = 2,
     ray_address: RayAddressOpt = None,
-    width: Annotated[int, typer.Option(help="Policy image width, px.")] = 128,
-    height: Annotated[int, typer.Option(help="Policy image height, px.")] = 96,
+    width: Annotated[int, typer.Option(help="Policy image width, px.", min=32)] = 128,
+    height: Annotated[int, typer.Option(help="Policy image height, px.", min=32)] = 96,
     vertices: VerticesOpt = 400,
 ) -> None:
     """Generate labelled random pulls on crumpled garments (Zarr, appendable)."""
@@ -85,11 +85,11 @@ def data_generate(
 @data_app.command("expert")
 def data_expert(
     out: StoreOutOpt,
-    seeds: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).")] = 100,
+    seeds: Annotated[int, typer.Option(help="Number of crumpled scenes (seeds start-seed ...).", min=1)] = 100,
     start_seed: StartSeedOpt = 0,
     categories: CategoriesOpt = "long_sleeve",
     oracle_fraction: Annotated[float, typer.Option(help="Share of scenes rolled out by the oracle (every state labelled); the rest by the action field (last state labelled).")] = 0.3,
-    candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).")] = 12,
+    candidates: Annotated[int, typer.Option(help="Pulls tried and labelled at each labelled state (K).", min=1)] = 12,
     hard_fraction: HardFractionOpt = 0.7,
     flat_fraction: Annotated[float, typer.Option(help="Share of scenes laid flat in a random pose (the rest of those not hard are easy crumples).")] = 0.0,
     task: Annotated[str, typer.Option(help="smooth, or align: the alignment model and heuristic roll out and propose, the oracle keeps the pull best by IoU with the paper's target pose, rollouts run up to 35 steps.")] = "smooth",
