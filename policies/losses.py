@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from drivers.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class LossWeights:
@@ -54,6 +56,15 @@ class LossWeights:
     lambda_rank: float = 0.0
     rank_temperature: float = 0.1
     rank_max_angle_deg: float = 60.0
+
+    def __post_init__(self) -> None:
+        negative = [f"{name} {getattr(self, name)}" for name in ("lambda_b", "lambda_p", "lambda_a", "lambda_d",
+                                                                  "lambda_s", "lambda_rank") if getattr(self, name) < 0]
+        if negative:
+            raise ConfigError(f"loss weights cannot be negative: {', '.join(negative)}; give 0 to switch a term off")
+        if self.radius_px < 0 or self.rank_temperature <= 0:
+            raise ConfigError(f"radius_px {self.radius_px} must be 0 or more and rank_temperature "
+                              f"{self.rank_temperature} above 0")
 
 
 def enlarged_action_mask(action_xy: torch.Tensor, garment: torch.Tensor, radius: int = 3) -> torch.Tensor:

@@ -83,6 +83,13 @@ class TrainConfig:
     height_input: bool = False
 
     def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.threads < 1:
+            raise ConfigError(f"epochs {self.epochs}, batch_size {self.batch_size} and threads {self.threads} "
+                              "must each be at least 1")
+        if not self.lr > 0 or self.weight_decay < 0:
+            raise ConfigError(f"lr {self.lr} must be above 0 and weight_decay {self.weight_decay} 0 or more")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction {self.val_fraction} must lie in (0, 1): some scenes train, some validate")
         if self.label_baseline not in ("none", "state"):
             raise ConfigError(f"label_baseline {self.label_baseline!r} is not none or state")
         if not 0.0 < self.data_fraction <= 1.0:

@@ -96,13 +96,13 @@ def hand_eye_cmd(
     mode: Annotated[str, typer.Option(help="eye-to-hand (camera fixed, board on the tool) or eye-in-hand.")] = "eye-to-hand",
     board: BoardFileOpt = None,
     views: Annotated[Path, typer.Option(help="Folder for the detection images, poses.json and calibration.rrd.")] = Path("calibration_run"),
-    speed: Annotated[float, typer.Option(help="Speed of the automatic moves, m/s.")] = 0.05,
+    speed: Annotated[float, typer.Option(help="Speed of the automatic moves, m/s (the arm's own move speed caps it).", min=0.005, max=0.25)] = 0.05,
     ip: Annotated[str, typer.Option(help="Robot IP (real cell).")] = "192.168.1.10",
     model: Annotated[str, typer.Option(help="UR model (real cell).")] = "ur5e",
     serial: Annotated[Optional[str], typer.Option(help="RealSense serial (real cell; default: the only one).")] = None,
     sim_camera_tilt_deg: Annotated[float, typer.Option(help="Simulated cell: tilt the camera this much.")] = 0.0,
-    sim_tcp_noise_mm: Annotated[float, typer.Option(help="Simulated cell: noise on the reported TCP position.")] = 0.0,
-    sim_tcp_noise_deg: Annotated[float, typer.Option(help="Simulated cell: noise on the reported TCP rotation.")] = 0.0,
+    sim_tcp_noise_mm: Annotated[float, typer.Option(help="Simulated cell: noise on the reported TCP position.", min=0.0)] = 0.0,
+    sim_tcp_noise_deg: Annotated[float, typer.Option(help="Simulated cell: noise on the reported TCP rotation.", min=0.0)] = 0.0,
     yes: Annotated[bool, typer.Option("--yes", help="Answer every question with its default (unattended).")] = False,
 ) -> None:
     """Guide a hand-eye calibration pose by pose, solve with every OpenCV method, save the best."""

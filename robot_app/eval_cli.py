@@ -33,7 +33,7 @@ def eval_cmd(
     task: Annotated[str, typer.Option(help="smooth (coverage tables) or align (IoU with the paper's target pose after 10 and 36 actions).")] = "smooth",
     max_actions: Annotated[Optional[int], typer.Option(help="Actions per trial at most (default 10; 36 for --task align).", min=1)] = None,
     plateau_actions: Annotated[Optional[int], typer.Option(help="Stop a trial after this many actions without gain (0: never; default 3, 10 for --task align).", min=0)] = None,
-    repeat_radius_px: Annotated[float, typer.Option(help="A pull that gained nothing is tried again within this many pixels of its start only when nothing else is left (0: off).")] = 32.0,
+    repeat_radius_px: Annotated[float, typer.Option(help="A pull that gained nothing is tried again within this many pixels of its start only when nothing else is left (0: off).", min=0.0)] = 32.0,
     workers: Annotated[int, typer.Option(help="Worker processes.", min=1)] = 2,
     checkpoint: Annotated[Optional[Path], typer.Option(help="Action-field checkpoint (default: the shipped one).")] = None,
     sam_checkpoint: Annotated[Optional[Path], typer.Option(

@@ -21,7 +21,7 @@ def train_cmd(
     bf16: Annotated[Optional[bool], typer.Option("--bf16/--fp32",
                                                  help="Override [train] bf16: the forward pass under bf16 autocast on the CPU.")] = None,
     label: Annotated[Optional[str], typer.Option(help="view_coverage_delta or coverage_delta (smoothing: the coverage the camera sees, or the projected area) or iou_delta (alignment).")] = None,
-    lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).")] = None,
+    lambda_s: Annotated[Optional[float], typer.Option(help="Shape-loss weight (0 smoothing, 25 alignment).", min=0.0)] = None,
     lambda_rank: Annotated[Optional[float], typer.Option(
         min=0.0, help="Override [loss] lambda_rank: the listwise ranking term's weight over each state's pulls (0: off).")] = None,
     coverage_weight: Annotated[Optional[float], typer.Option(

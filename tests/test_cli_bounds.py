@@ -39,3 +39,18 @@ def test_benchmark_and_wizard_counts_are_refused(args: list[str]) -> None:
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, result.output
     assert args[2] in result.output
+
+
+@pytest.mark.parametrize("args, option", [
+    (["run-trial", "--plateau-epsilon", "-1"], "--plateau-epsilon"),
+    (["run-trial", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
+    (["eval", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
+    (["train", "--data", "data/long_sleeve_expert", "--lambda-s", "-5"], "--lambda-s"),
+    (["calibrate", "hand-eye", "--auto", "--speed", "2"], "--speed"),
+])
+def test_negative_or_unsafe_values_are_refused(tmp_path: Path, args: list[str], option: str) -> None:
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert option in result.output
+    assert not out.exists()

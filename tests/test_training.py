@@ -758,3 +758,19 @@ def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from
     assert any("its height channel dropped" in line for line in said)
     with pytest.raises(ConfigError, match="height_input is for the action field"):
         TrainConfig(height_input=True, model="spatial_action_map")
+
+
+@pytest.mark.parametrize("section, setting, message", [
+    ("train", "lr = -1.0", "lr -1.0 must be above 0"),
+    ("train", "epochs = 0", "must each be at least 1"),
+    ("train", "val_fraction = 1.0", "val_fraction 1.0 must lie in"),
+    ("loss", "lambda_s = -25.0", "loss weights cannot be negative: lambda_s -25.0"),
+    ("loss", "rank_temperature = 0.0", "rank_temperature 0.0 above 0"),
+])
+def test_a_training_config_that_cannot_train_is_refused_when_read(tmp_path, section, setting, message):
+    from policies.train_config import load_train_config
+
+    toml = tmp_path / "bad.toml"
+    toml.write_text(f"[{section}]\n{setting}\n")
+    with pytest.raises(ConfigError, match=message):
+        load_train_config(toml)
