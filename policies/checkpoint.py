@@ -82,3 +82,23 @@ def takes_target(path: Path) -> bool:
     """Whether the checkpoint at ``path`` is an action field that takes its alignment target as an input."""
     # The network's config says it; no need to build the network.
     return bool(read_payload(path).get("network", {}).get("target_input", False))
+
+
+def trained_task(path: Path) -> str | None:
+    """The task the checkpoint at ``path`` was trained for, read from its training label ("smooth" or
+    "align"); None when its payload does not say (an older file)."""
+    label = read_payload(path).get("extra", {}).get("train_config", {}).get("label")
+    if label is None:
+        return None
+    return "align" if label == "iou_delta" else "smooth"
+
+
+def task_mismatch_note(path: Path, task: str) -> str | None:
+    """A line for the user when a checkpoint trained for one task is run on the other (allowed: it is how a
+    model is tried on the other task, but rarely what was meant)."""
+    trained = trained_task(path)
+    if trained is None or trained == task:
+        return None
+    scored = "the IoU with a target" if trained == "align" else "coverage"
+    return (f"note: {path} was trained for --task {trained} (its score predicts the change of {scored}); "
+            f"this run is --task {task}")

@@ -101,6 +101,11 @@ def eval_cmd(
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
                     length_scale_for(name, pull_length_scale))
+        if (checkpoint if name != "spatial_action_map" else sam_checkpoint) is not None:
+            from policies.checkpoint import task_mismatch_note
+
+            if note := task_mismatch_note(checkpoint_path(name, config), config.task):
+                typer.echo(note, err=True)
     from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
     from robot_app.seed_failures import SeedFailures
 

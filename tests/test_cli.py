@@ -108,3 +108,16 @@ def test_bench_policy_reports_both_runtimes_flops_and_the_machine_rates():
     assert float(rows[("af_single", "torch")][7]) == pytest.approx(float(rows[("action_field", "torch")][7]) / 4, rel=0.01)
     assert "spatial action map / action_field on openvino" in result.stdout
     assert "action_field: torch / openvino" in result.stdout
+
+
+def test_a_checkpoint_trained_for_the_other_task_is_named_before_the_trial(tmp_path):
+    from policies.checkpoint import task_mismatch_note, trained_task
+
+    checkpoints = ROOT / "policies" / "checkpoints"
+    assert trained_task(checkpoints / "action_field.pt") == "smooth"
+    assert trained_task(checkpoints / "action_field_align.pt") == "align"
+    assert task_mismatch_note(checkpoints / "action_field_align.pt", "align") is None
+    result = run_cli("run-trial", "--checkpoint", str(checkpoints / "action_field_align.pt"), "--max-actions", "0",
+                     "--out", str(tmp_path / "t"))
+    assert result.returncode == 0, result.stderr
+    assert "was trained for --task align" in result.stderr and "this run is --task smooth" in result.stderr
