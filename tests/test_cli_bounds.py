@@ -1,4 +1,4 @@
-"""Counts and sizes that cannot work are refused by the command line, before anything runs or is written."""
+"""Counts, sizes and speeds that cannot work are refused by the command line, before anything runs or is written."""
 
 from __future__ import annotations
 
@@ -22,11 +22,16 @@ REFUSED = [
     (["data", "expert", "--candidates", "0"], "--candidates"),
     (["calibrate", "board", "--dpi", "0"], "--dpi"),
     (["camera", "background", "--frames", "0"], "--frames"),
+    (["run-trial", "--plateau-epsilon", "-1"], "--plateau-epsilon"),
+    (["run-trial", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
+    (["eval", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
+    (["train", "--data", "data/long_sleeve_expert", "--lambda-s", "-5"], "--lambda-s"),
+    (["calibrate", "hand-eye", "--auto", "--speed", "2"], "--speed"),  # an arm move faster than a pull's
 ]
 
 
 @pytest.mark.parametrize("args, option", REFUSED, ids=[" ".join(a) for a, _ in REFUSED])
-def test_impossible_counts_are_refused_before_anything_is_written(tmp_path: Path, args: list[str], option: str) -> None:
+def test_impossible_or_unsafe_values_are_refused_before_anything_is_written(tmp_path: Path, args: list[str], option: str) -> None:
     out = tmp_path / "out"
     result = CliRunner().invoke(app, [*args, "--out", str(out)])
     assert result.exit_code == 2, result.output
@@ -40,17 +45,3 @@ def test_benchmark_and_wizard_counts_are_refused(args: list[str]) -> None:
     assert result.exit_code == 2, result.output
     assert args[2] in result.output
 
-
-@pytest.mark.parametrize("args, option", [
-    (["run-trial", "--plateau-epsilon", "-1"], "--plateau-epsilon"),
-    (["run-trial", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
-    (["eval", "--repeat-radius-px", "-3"], "--repeat-radius-px"),
-    (["train", "--data", "data/long_sleeve_expert", "--lambda-s", "-5"], "--lambda-s"),
-    (["calibrate", "hand-eye", "--auto", "--speed", "2"], "--speed"),
-])
-def test_negative_or_unsafe_values_are_refused(tmp_path: Path, args: list[str], option: str) -> None:
-    out = tmp_path / "out"
-    result = CliRunner().invoke(app, [*args, "--out", str(out)])
-    assert result.exit_code == 2, result.output
-    assert option in result.output
-    assert not out.exists()
