@@ -37,6 +37,7 @@ appending truncates anything beyond (a generation killed mid-scene).
 
 from __future__ import annotations
 
+import math
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -49,6 +50,8 @@ from drivers.errors import ConfigError
 
 # The physics that made data written before files recorded it (mock_hardware/physics.py PHYSICS_VERSION).
 UNRECORDED_PHYSICS_VERSION = 1
+_RESTORE = ("restore the folder (a store committed to this repository: `git checkout -- {path}`) or generate it "
+            "again into another --out")
 
 
 def recorded_physics_version(record: dict) -> int:
@@ -91,6 +94,10 @@ _SAMPLE_FIELDS = {
 HEIGHT_UNIT_M = 1e-4  # scenes/height counts tenths of a millimetre: a cloth layer is about 1 mm
 # What a field reads as in a store made before it existed (format 1, or before Dec 18 for the in-view label).
 _V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
+# Arrays of which no chunk can equal the fill value, so every chunk of their committed rows is a file: zarr
+# skips writing a chunk that is all fill value (a field such as step may be all zeros) and reads a missing one
+# as fill value, so a lost image chunk would read as black images, silently.
+_ALWAYS_STORED = ("scenes/rgb", "scenes/mask", "samples/action")
 
 
 @dataclass
@@ -180,7 +187,24 @@ class DataStore:
         if version != FORMAT_VERSION and mode != "r":
             raise ConfigError(f"{path} has data format {version}; this robot-app only reads it: write new samples "
                               "to another --out")
-        return cls(path, group)
+        store = cls(path, group)
+        store._check_chunks_present()
+        return store
+
+    def _check_chunks_present(self) -> None:
+        committed = self.committed
+        missing = []
+        for name in _ALWAYS_STORED:
+            arr = self.group[name]
+            rows = committed["scenes" if name.startswith("scenes/") else "samples"]
+            for i in range(math.ceil(rows / arr.chunks[0])):
+                key = arr.metadata.chunk_key_encoding.encode_chunk_key((i, *[0] * (arr.ndim - 1)))
+                if not (self.path / name / key).exists():
+                    missing.append(f"{name}/{key}")
+        if missing:
+            raise ConfigError(f"{self.path} is damaged: {len(missing)} chunk file(s) of its committed rows are "
+                              f"missing ({', '.join(missing[:3])}{', ...' if len(missing) > 3 else ''}), which would "
+                              f"read as zeros; {_RESTORE.format(path=self.path)}")
 
     @property
     def format_version(self) -> int:
@@ -298,11 +322,18 @@ class DataStore:
         self.group.attrs["committed"] = {"scenes": index, "samples": total}
 
     # --- reading -------------------------------------------------------------
+    def rows(self, name: str, n: int) -> np.ndarray:
+        """The first ``n`` rows of array ``name`` (e.g. "scenes/mask"); a chunk that does not decode is a clear error."""
+        try:
+            return self.group[name][:n]
+        except (RuntimeError, ValueError, OSError) as exc:  # numcodecs raises RuntimeError for a corrupt chunk
+            raise ConfigError(f"{self.path}: {name} could not be read ({exc}); {_RESTORE.format(path=self.path)}") from None
+
     def _read(self, kind: str, fields: dict, n: int) -> dict[str, np.ndarray]:
         out = {}
         for name, (tail, dtype) in fields.items():
             if f"{kind}/{name}" in self.group:
-                out[name] = self.group[f"{kind}/{name}"][:n]
+                out[name] = self.rows(f"{kind}/{name}", n)
             else:  # a format-1 store
                 out[name] = np.full((n, *tail), _V1_DEFAULTS[name], dtype=dtype)
         return out
@@ -314,18 +345,18 @@ class DataStore:
         s = self.n_scenes
         out = self._read("scenes", _SCENE_FIELDS, s)
         if with_images:
-            out["rgb"] = self.group["scenes/rgb"][:s]
-            out["mask"] = self.group["scenes/mask"][:s]
+            out["rgb"] = self.rows("scenes/rgb", s)
+            out["mask"] = self.rows("scenes/mask", s)
             if self.has_targets:
-                out["target"] = self.group["scenes/target"][:s]
+                out["target"] = self.rows("scenes/target", s)
             if self.has_heights:
-                out["height"] = self.group["scenes/height"][:s].astype(np.float32) * np.float32(HEIGHT_UNIT_M)
+                out["height"] = self.rows("scenes/height", s).astype(np.float32) * np.float32(HEIGHT_UNIT_M)
         return out
 
     def read_after_masks(self) -> np.ndarray:
         if not self.has_after_masks:
             raise ConfigError(f"{self.path} keeps no masks after its pulls; generate with --after-masks")
-        return self.group["samples/after_mask"][: self.n_samples]
+        return self.rows("samples/after_mask", self.n_samples)
 
 
 def label_summary(store: DataStore, first_scenes: int | None = None, label: str = "coverage_delta") -> dict:

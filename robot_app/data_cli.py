@@ -147,7 +147,7 @@ def data_summary(
     if len(projected) > 2 and not np.isnan(in_view).any():
         typer.echo(f"in-view against projected gain: correlation {np.corrcoef(projected, in_view)[0, 1]:.3f}, "
                    f"mean difference {np.abs(projected - in_view).mean():.4f}")
-    masks = opened.group["scenes/mask"][: s["scenes"]]
+    masks = opened.rows("scenes/mask", s["scenes"])
     if len(masks):  # where in-view and projected coverage part
         border = masks[:, 0].any(1) | masks[:, -1].any(1) | masks[:, :, 0].any(1) | masks[:, :, -1].any(1)
         typer.echo(f"states whose garment touches the image border: {border.mean():.0%}")

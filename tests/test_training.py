@@ -55,6 +55,23 @@ def test_store_appends_scenes_with_no_samples_and_truncates_a_half_written_scene
         DataStore.create_or_open(tmp_path / "d", 64, 64, {})
 
 
+def test_a_damaged_store_is_named_with_what_to_do_not_read_as_zeros(synthetic_store, tmp_path):
+    import shutil
+
+    lost = tmp_path / "lost"
+    shutil.copytree(synthetic_store, lost)
+    (lost / "scenes" / "rgb" / "c" / "0" / "0" / "0" / "0").unlink()  # zarr would read black images
+    with pytest.raises(ConfigError, match=r"damaged: 1 chunk file\(s\) .* missing \(scenes/rgb/c/0/0/0/0\)"):
+        DataStore.open(lost)
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(synthetic_store, corrupt)
+    chunk = corrupt / "samples" / "coverage_delta" / "c" / "0"
+    chunk.write_bytes(chunk.read_bytes()[:20])
+    with pytest.raises(ConfigError, match="samples/coverage_delta could not be read .*git checkout"):
+        DataStore.open(corrupt).read_samples()
+    assert DataStore.open(synthetic_store).read_scenes()["rgb"].any()  # the store they were copied from reads
+
+
 def test_a_new_store_appears_whole_and_a_folder_of_other_files_is_refused_untouched(tmp_path, monkeypatch):
     seen_while_building = []
     build = DataStore._build_empty
