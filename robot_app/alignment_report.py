@@ -67,6 +67,7 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
     by = {(s.policy, s.category, s.difficulty): s for s in summaries}
     early, late = min(EARLY, config.max_actions), min(LATE, config.max_actions)
     random_targets = getattr(config, "targets", "paper") == "random"
+    paper_rows = not random_targets and any(c == "long_sleeve" for c, _ in tasks)  # the paper measured long sleeves
     goal = "a random target pose per scene (drawn from its seed)" if random_targets else "the paper's target pose"
     lines = [f"Alignment to {goal}: IoU after {early} / {late} actions, mean ± s.e.", "",
              "| method | " + " | ".join(f"{c} {d}" for c, d in tasks) + " | final coverage | decision ms |",
@@ -84,14 +85,14 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
         lines.append(f"| {policy} | " + " | ".join(cells) +
                      f" | {np.mean(coverage) if coverage else float('nan'):.3f} | "
                      f"{np.nanmean(times) if times else float('nan'):.1f} |")
-    for name, (early, at_36) in ({} if random_targets else PAPER_ALIGNMENT).items():
+    for name, (early, at_36) in (PAPER_ALIGNMENT if paper_rows else {}).items():
         text = f"{early:.3f} / {at_36:.3f}" if early is not None else f"— / {at_36:.3f}"
         lines.append(f"| {name} | " + " | ".join(text if c == "long_sleeve" else "—" for c, _ in tasks) + " | — | — |")
     initial = ", ".join(f"{c} {d} {np.mean([s.initial_iou for s in summaries if (s.category, s.difficulty) == (c, d)]):.3f}"
                         for c, d in tasks)
     lines += ["", f"Mean initial IoU: {initial}. IoU of the runner's segmented mask with the target mask in the "
               "camera image; a trial that stopped early (IoU plateau) keeps its last IoU." +
-              ("" if random_targets else " The paper's rows are its own simulator's (long sleeves).")]
+              (" The paper's rows are its own simulator's (long sleeves)." if paper_rows else "")]
     return "\n".join(lines)
 
 

@@ -183,7 +183,7 @@ def test_alignment_oracle_executes_its_best_iou_gain():
 
 
 def test_alignment_evaluation_reports_iou_after_10_and_36(tmp_path):
-    from robot_app.alignment_report import summarize_alignment
+    from robot_app.alignment_report import alignment_table, summarize_alignment
     from robot_app.evaluation import EvalConfig, evaluate
 
     config = EvalConfig(policies=("heuristic",), categories=("tshirt",), difficulties=("easy",), scenes=1,
@@ -192,6 +192,12 @@ def test_alignment_evaluation_reports_iou_after_10_and_36(tmp_path):
     assert len(rows) == 1 and len(rows[0]["ious"]) == 3
     summary = summarize_alignment(rows, config)[0]
     assert summary.iou_late == pytest.approx(rows[0]["ious"][-1])
+    # The paper measured long sleeves only: its rows appear beside a long-sleeve column, not as rows of dashes.
+    assert "(paper)" not in alignment_table(summarize_alignment(rows, config), config)
+    as_long_sleeve = [{**r, "category": "long_sleeve"} for r in rows]
+    sleeve_config = EvalConfig(**{**config.__dict__, "categories": ("long_sleeve",)})
+    assert "| λs = 25 (paper) | 0.560 / 0.621 |" in alignment_table(summarize_alignment(as_long_sleeve, sleeve_config),
+                                                                     sleeve_config)
     with pytest.raises(ConfigError, match="task"):
         evaluate(tmp_path / "ev", EvalConfig(**{**config.__dict__, "task": "smooth"}))
 
