@@ -36,9 +36,9 @@ def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
                           timeout=timeout, env={**os.environ, "MUJOCO_GL": "egl"})
 
 
-def _ur_sim_trial(tmp_path, fault: str, **config):
+def _ur_sim_trial(tmp_path, fault: str | None, **config):
     cell = make_sim_cell("tshirt", None, "easy", 3)
-    setup = SimTrialSetup(garment="tshirt", difficulty="easy", seed=3, arm="ur-sim", inject=(fault,))
+    setup = SimTrialSetup(garment="tshirt", difficulty="easy", seed=3, arm="ur-sim", inject=(fault,) if fault else ())
     trial = TrialConfig(stop=StopRule(max_actions=2, plateau_actions=0, target_value=None), rerun=False, **config)
     runner = runner_on_cell(cell, setup, HeuristicPolicy(), tmp_path / "t", trial)
     return runner, runner.arm.standin, cell
@@ -84,6 +84,28 @@ def test_a_force_limit_can_instead_reobserve_and_go_on(tmp_path):
     assert result.actions == 2 and record.end["cleared"]
     kinds = [json.loads(line)["kind"] for line in (tmp_path / "t" / "trial.jsonl").read_text().splitlines()]
     assert "force_limit" in kinds
+
+
+def test_a_camera_lost_between_pulls_ends_the_trial_with_the_arm_clear_and_the_steps_kept(tmp_path):
+    from drivers.errors import CameraError
+
+    runner, standin, cell = _ur_sim_trial(tmp_path, None)
+    capture, captures = runner.camera.capture, []
+
+    def unplugged_after_the_first_pull():
+        captures.append(1)
+        if len(captures) == 2:  # the frame before the second pull
+            raise CameraError("no frame within 5 s; check the USB 3 cable")
+        return capture()
+
+    runner.camera.capture = unplugged_after_the_first_pull
+    with pytest.raises(CameraError):
+        runner.run()
+    record = read_record(tmp_path / "t")
+    assert record.stop_reason == "error: no frame within 5 s; check the USB 3 cable"
+    assert len(record.steps) == 1 and record.steps[0]["coverage"] is not None  # the finished pull is kept
+    assert record.end["cleared"] and not standin.force_mode_active and not standin.connected
+    assert cell.tip_xyz[2] > 0.2
 
 
 @pytest.mark.parametrize("fault, code, words", [
