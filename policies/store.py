@@ -94,9 +94,9 @@ _SAMPLE_FIELDS = {
 HEIGHT_UNIT_M = 1e-4  # scenes/height counts tenths of a millimetre: a cloth layer is about 1 mm
 # What a field reads as in a store made before it existed (format 1, or before Dec 18 for the in-view label).
 _V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
-# Arrays of which no chunk can equal the fill value, so every chunk of their committed rows is a file: zarr
-# skips writing a chunk that is all fill value (a field such as step may be all zeros) and reads a missing one
-# as fill value, so a lost image chunk would read as black images, silently.
+# Zarr skips writing a chunk that is all fill value and reads a missing one as fill value, so a lost chunk file
+# would read as zeros (black images), silently. The store writes every chunk (append_scenes), and opening checks
+# these arrays, whose chunks are never all zeros in a store of rendered scenes made before that either.
 _ALWAYS_STORED = ("scenes/rgb", "scenes/mask", "samples/action")
 
 
@@ -288,6 +288,10 @@ class DataStore:
 
     def append_scenes(self, scenes: list[SceneRecord]) -> None:
         """Append several labelled states (one seed's rollout) and commit them together."""
+        with zarr.config.set({"array.write_empty_chunks": True}):  # every chunk a file: see _ALWAYS_STORED
+            self._append_scenes(scenes)
+
+    def _append_scenes(self, scenes: list[SceneRecord]) -> None:
         committed = self.committed
         index, total = committed["scenes"], committed["samples"]
         sample_fields = [name for name in self._sample_arrays() if name != "scene"]

@@ -86,8 +86,8 @@ class TrainConfig:
         if self.epochs < 1 or self.batch_size < 1 or self.threads < 1:
             raise ConfigError(f"epochs {self.epochs}, batch_size {self.batch_size} and threads {self.threads} "
                               "must each be at least 1")
-        if not self.lr > 0 or self.weight_decay < 0:
-            raise ConfigError(f"lr {self.lr} must be above 0 and weight_decay {self.weight_decay} 0 or more")
+        if not (self.lr >= 0 and self.weight_decay >= 0):  # lr 0 keeps the weights (a check of a start)
+            raise ConfigError(f"lr {self.lr} and weight_decay {self.weight_decay} must each be 0 or more")
         if not 0.0 < self.val_fraction < 1.0:
             raise ConfigError(f"val_fraction {self.val_fraction} must lie in (0, 1): some scenes train, some validate")
         if self.label_baseline not in ("none", "state"):

@@ -70,6 +70,11 @@ def test_a_damaged_store_is_named_with_what_to_do_not_read_as_zeros(synthetic_st
     with pytest.raises(ConfigError, match="samples/coverage_delta could not be read .*git checkout"):
         DataStore.open(corrupt).read_samples()
     assert DataStore.open(synthetic_store).read_scenes()["rgb"].any()  # the store they were copied from reads
+    # Rows that are all zeros (zarr's fill value, which it does not write by default) are stored all the same.
+    black = DataStore.create_or_open(tmp_path / "black", 96, 128, {})
+    scene = _scene(0, 3, np.random.default_rng(0))
+    black.append_scene(SceneRecord(np.zeros_like(scene.rgb), scene.mask, 0, 0, 0, 0.5, 0.4, scene.samples))
+    assert not DataStore.open(tmp_path / "black").read_scenes()["rgb"].any()
 
 
 def test_a_new_store_appears_whole_and_a_folder_of_other_files_is_refused_untouched(tmp_path, monkeypatch):
@@ -778,7 +783,7 @@ def test_a_model_that_reads_height_trains_on_stores_that_keep_it_and_starts_from
 
 
 @pytest.mark.parametrize("section, setting, message", [
-    ("train", "lr = -1.0", "lr -1.0 must be above 0"),
+    ("train", "lr = -1.0", "lr -1.0 and weight_decay .* must each be 0 or more"),
     ("train", "epochs = 0", "must each be at least 1"),
     ("train", "val_fraction = 1.0", "val_fraction 1.0 must lie in"),
     ("loss", "lambda_s = -25.0", "loss weights cannot be negative: lambda_s -25.0"),
