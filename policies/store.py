@@ -96,7 +96,8 @@ HEIGHT_UNIT_M = 1e-4  # scenes/height counts tenths of a millimetre: a cloth lay
 _V1_DEFAULTS = {"step": 0, "rollout": 0, "proposer": 0, "view_coverage_delta": np.nan}
 # Zarr skips writing a chunk that is all fill value and reads a missing one as fill value, so a lost chunk file
 # would read as zeros (black images), silently. The store writes every chunk (append_scenes), and opening checks
-# these arrays, whose chunks are never all zeros in a store of rendered scenes made before that either.
+# that these arrays have a file for each chunk of their committed rows (stores written before every chunk was
+# kept hold rendered images and real pulls, never a chunk of zeros, so they pass too).
 _ALWAYS_STORED = ("scenes/rgb", "scenes/mask", "samples/action")
 
 
