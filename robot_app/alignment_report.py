@@ -67,7 +67,8 @@ def alignment_table(summaries: list[AlignmentSummary], config: EvalConfig) -> st
     by = {(s.policy, s.category, s.difficulty): s for s in summaries}
     early, late = min(EARLY, config.max_actions), min(LATE, config.max_actions)
     random_targets = getattr(config, "targets", "paper") == "random"
-    paper_rows = not random_targets and any(c == "long_sleeve" for c, _ in tasks)  # the paper measured long sleeves
+    # The paper measured long sleeves over 36 actions: its rows sit beside such a column only.
+    paper_rows = not random_targets and late == LATE and any(c == "long_sleeve" for c, _ in tasks)
     goal = "a random target pose per scene (drawn from its seed)" if random_targets else "the paper's target pose"
     lines = [f"Alignment to {goal}: IoU after {early} / {late} actions, mean ± s.e.", "",
              "| method | " + " | ".join(f"{c} {d}" for c, d in tasks) + " | final coverage | decision ms |",

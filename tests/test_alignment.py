@@ -192,12 +192,15 @@ def test_alignment_evaluation_reports_iou_after_10_and_36(tmp_path):
     assert len(rows) == 1 and len(rows[0]["ious"]) == 3
     summary = summarize_alignment(rows, config)[0]
     assert summary.iou_late == pytest.approx(rows[0]["ious"][-1])
-    # The paper measured long sleeves only: its rows appear beside a long-sleeve column, not as rows of dashes.
+    # The paper measured long sleeves over 36 actions: its rows appear beside such a column only, not as rows of
+    # dashes or beside a shorter run's IoU.
     assert "(paper)" not in alignment_table(summarize_alignment(rows, config), config)
     as_long_sleeve = [{**r, "category": "long_sleeve"} for r in rows]
     sleeve_config = EvalConfig(**{**config.__dict__, "categories": ("long_sleeve",)})
-    assert "| λs = 25 (paper) | 0.560 / 0.621 |" in alignment_table(summarize_alignment(as_long_sleeve, sleeve_config),
-                                                                     sleeve_config)
+    assert "(paper)" not in alignment_table(summarize_alignment(as_long_sleeve, sleeve_config), sleeve_config)
+    sleeve_36 = EvalConfig(**{**sleeve_config.__dict__, "max_actions": 36})
+    assert "| λs = 25 (paper) | 0.560 / 0.621 |" in alignment_table(summarize_alignment(as_long_sleeve, sleeve_36),
+                                                                     sleeve_36)
     with pytest.raises(ConfigError, match="task"):
         evaluate(tmp_path / "ev", EvalConfig(**{**config.__dict__, "task": "smooth"}))
 
