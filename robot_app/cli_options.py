@@ -40,3 +40,13 @@ def _cell(garment: str, garment_file: Path | None, difficulty: str, seed: int, v
     from robot_app.sim_setup import make_sim_cell
 
     return make_sim_cell(garment, garment_file, difficulty, seed, vertices, random_appearance)
+
+
+def say_if_trained_for_another_task(checkpoint: Path | None, task: str) -> None:
+    """A note on stderr when a checkpoint the user named was trained for the other task (run-trial, eval)."""
+    if checkpoint is None:
+        return
+    from policies.checkpoint import task_mismatch_note
+
+    if note := task_mismatch_note(checkpoint, task):
+        typer.echo(note, err=True)

@@ -8,6 +8,7 @@ from typing import Annotated, NamedTuple, Optional
 import typer
 
 from drivers.errors import ConfigError
+from robot_app.cli_options import say_if_trained_for_another_task
 from robot_app.long_jobs import stops_cleanly
 
 
@@ -101,11 +102,8 @@ def eval_cmd(
     for name in learned(config.policies):  # a missing checkpoint fails here, before any scene runs
         make_policy(name, 0, checkpoint_path(name, config), config.backend, config.task,
                     length_scale_for(name, pull_length_scale))
-        if (checkpoint if name != "spatial_action_map" else sam_checkpoint) is not None:
-            from policies.checkpoint import task_mismatch_note
-
-            if note := task_mismatch_note(checkpoint_path(name, config), config.task):
-                typer.echo(note, err=True)
+        named = sam_checkpoint if name == "spatial_action_map" else checkpoint  # the shipped files match their task
+        say_if_trained_for_another_task(named, config.task)
     from robot_app.alignment_report import alignment_table, summarize_alignment, write_alignment_reports
     from robot_app.seed_failures import SeedFailures
 

@@ -16,6 +16,7 @@ from robot_app.cli_options import (
     GarmentOpt,
     SeedOpt,
     VerticesOpt,
+    say_if_trained_for_another_task,
 )
 
 
@@ -121,11 +122,7 @@ def run_trial(
         learned_ok = checkpoint or task_checkpoint("action_field", task).exists()
         policy = "action_field" if learned_ok else "heuristic"
     chosen = make_policy(policy, seed, checkpoint, backend, task, pull_length_scale)
-    if checkpoint is not None:
-        from policies.checkpoint import task_mismatch_note
-
-        if note := task_mismatch_note(checkpoint, task):
-            typer.echo(note, err=True)
+    say_if_trained_for_another_task(checkpoint, task)
     if real is None:
         setup = SimTrialSetup(garment, garment_file, difficulty, seed, vertices, random_appearance, arm, flat_area_m2,
                               tuple(inject or ()), task, pose, target_mask, depth_noise_mm)
