@@ -110,6 +110,9 @@ def eval_cmd(
     def reports(rows: list[dict]) -> list[Path]:
         return write_alignment_reports(out, rows, config) if align else write_reports(out, rows, config)
 
+    # A scene of the oracles takes most of an hour: say where its steps can be watched meanwhile.
+    typer.echo(f"each trial's steps are written as they end to {out}/trials/<garment>_<difficulty>_<seed>_<policy>/"
+               "trial.jsonl (`robot-app replay --summary` reads one)", err=True)
     bar = tqdm(total=len(config.scene_jobs()), unit="scene")
     resumed_at: int | None = None
 

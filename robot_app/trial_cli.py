@@ -220,7 +220,10 @@ def replay(
             typer.echo(f"{s['step']:>4}  {s['coverage']:8.3f}  {gain:>7}{iou_cols}  {t.get('capture', 0):8.1f}  "
                        f"{t.get('segment', 0):8.1f}  {t.get('policy', 0):8.1f}  {t.get('execute', 0):9.1f}")
             prev = s["coverage"]
-        typer.echo(f"stopped: {rec.stop_reason}")
+        if rec.end is None:  # the end line is written last, whatever ends the trial
+            typer.echo("no end line yet: the trial is still running, or its process was killed before it ended")
+        else:
+            typer.echo(f"stopped: {rec.stop_reason}")
         return
     rrd = folder / RECORDING_NAME
     if not rrd.exists():
