@@ -9,7 +9,8 @@ the oracle's 12 candidates gains +0.032, and gradient boosting on simple feature
 alignment model's top four, the alignment heuristic's two and six uniform pulls (the oracle's candidates,
 ``robot_app/oracle.Proposer``), scores each with boosting trained on ``--store``'s labelled IoU changes (the
 features of ``bench/pull_predictability.py``) and executes the best; with ``--after N`` the model's own pick
-is executed for the first N actions. Scenes, stop rule and rows are ``robot-app eval --task align``'s, so the
+is executed for the first N actions, with ``--until M`` again from action M + 1 on (the ranker's choice for the
+early actions only: ``--after 0 --until 10``). Scenes, stop rule and rows are ``robot-app eval --task align``'s, so the
 folder pairs with its folders. Needs scikit-learn (not a dependency: ``pip install scikit-learn``).
 """
 
@@ -47,13 +48,15 @@ def train_ranker(stores: list[Path]):
 
 
 class RankedCandidates:
-    """The oracle's candidates, the one the ranker scores highest executed (after ``after`` actions of the model)."""
+    """The oracle's candidates, the one the ranker scores highest executed at actions ``after`` + 1 to ``until``
+    (the model's own pick at the others; ``until`` None: to the end)."""
 
     name = NAME
 
-    def __init__(self, field_policy, proposer, ranker, spec: PolicyImageSpec, scale: float, after: int) -> None:
+    def __init__(self, field_policy, proposer, ranker, spec: PolicyImageSpec, scale: float, after: int,
+                 until: int | None = None) -> None:
         self.field_policy, self.proposer, self.ranker = field_policy, proposer, ranker
-        self.spec, self.scale, self.after = spec, scale, after
+        self.spec, self.scale, self.after, self.until = spec, scale, after, until
         self.small_target: np.ndarray | None = None
         self.steps = 0
 
@@ -66,7 +69,7 @@ class RankedCandidates:
         t0 = time.perf_counter()
         decision = self.field_policy.act(frame, mask, k=max(k, 4))
         self.steps += 1
-        if self.steps <= self.after:
+        if self.steps <= self.after or (self.until is not None and self.steps > self.until):
             return decision
         proposals = [a for a, _ in self.proposer.proposals(frame, mask, decision)]
         s = self.scale
@@ -98,7 +101,7 @@ def _init(ranker) -> None:
     _RANKER, _FIELD = ranker, make_policy("action_field", task="align")
 
 
-def run_seed(seed: int, out: Path, after: int) -> dict:
+def run_seed(seed: int, out: Path, after: int, until: int | None) -> dict:
     from policies.align_heuristic import AlignHeuristicPolicy
     from robot_app.oracle import OracleConfig, Proposer, camera_d_range_px, policy_pixel_px
     from robot_app.sim_setup import make_sim_cell
@@ -107,7 +110,7 @@ def run_seed(seed: int, out: Path, after: int) -> dict:
     cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
     proposer = Proposer(OracleConfig(seed=0), _FIELD, AlignHeuristicPolicy(), camera_d_range_px(cell, spec))
     proposer.reseed(seed)
-    policy = RankedCandidates(_FIELD, proposer, _RANKER, spec, policy_pixel_px(cell, spec), after)
+    policy = RankedCandidates(_FIELD, proposer, _RANKER, spec, policy_pixel_px(cell, spec), after, until)
     return alignment_trial_row(cell, seed, policy, NAME, out)
 
 
@@ -118,21 +121,28 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--first-seed", type=int, default=1_000_000)
     parser.add_argument("--after", type=int, default=0, help="actions of the model's own pick before the ranker's")
+    parser.add_argument("--until", type=int, default=None,
+                        help="the model's own pick again after this many actions (default: the ranker's to the end)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/evaluations/align_ranked"))
     args = parser.parse_args()
+    if args.until is not None and args.until <= args.after:
+        parser.error(f"--until {args.until} leaves the ranker no action after --after {args.after}")
     stores = args.store or [Path("data/long_sleeve_align_expert")]
-    seeds = seeds_to_run(args.out, args.first_seed, args.scenes,
-                         {"policies": [NAME], "after": args.after, "stores": [str(s) for s in stores]})
+    settings = {"policies": [NAME], "after": args.after, "stores": [str(s) for s in stores]}
+    if args.until is not None:  # a folder made before --until existed resumes as it was
+        settings["until"] = args.until
+    seeds = seeds_to_run(args.out, args.first_seed, args.scenes, settings)
     if not seeds:
         print(f"{args.out}: all {args.scenes} scenes are done")
         return
     ranker = train_ranker(stores)
     print(f"ranker trained on {', '.join(map(str, stores))}; {len(seeds)} scenes to run", flush=True)
-    run_in_pool(args.out, [(s, args.out, args.after) for s in seeds], _run, args.workers, _init, (ranker,))
+    run_in_pool(args.out, [(s, args.out, args.after, args.until) for s in seeds], _run, args.workers, _init,
+                (ranker,))
 
 
-def _run(job: tuple[int, Path, int]) -> dict:
+def _run(job: tuple[int, Path, int, int | None]) -> dict:
     return run_seed(*job)
 
 

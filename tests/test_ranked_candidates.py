@@ -58,3 +58,19 @@ def test_the_model_acts_first_then_the_candidate_the_ranker_scores_highest_is_ex
     assert decision.action.theta_rad == 0.0  # the pull straight at the target
     assert decision.action.score == decision.candidates[0].score > decision.candidates[1].score
     assert [round(c.theta_rad, 3) for c in decision.candidates] == [0.0, round(np.pi / 2, 3), round(np.pi, 3)]
+
+
+def test_with_until_the_model_picks_again_after_the_ranked_actions():
+    mask = np.zeros((480, 640), bool)
+    mask[200:280, 100:300] = True
+    target = np.zeros_like(mask)
+    target[200:280, 400:600] = True
+    frame = SimpleNamespace(rgb=np.zeros((480, 640, 3), np.uint8))
+    field = _Field()
+    policy = RankedCandidates(field, _Proposer(), _TowardTarget(), PolicyImageSpec(), scale=5.0, after=0, until=2)
+    policy.set_target(target)
+    picks = [policy.act(frame, mask) for _ in range(4)]
+    assert [p is field.decision for p in picks] == [False, False, True, True]
+    assert picks[0].action.theta_rad == picks[1].action.theta_rad == 0.0
+    policy.set_target(target)  # a new trial counts its actions from the start
+    assert policy.act(frame, mask) is not field.decision
