@@ -285,10 +285,12 @@ def _policy(name: str, seed: int, config: EvalConfig):
 
     if name == "random":
         return make_policy(name, seed, task=config.task)  # its own stream per scene, reproducible
-    from policies.registry import length_scale_for
+    from policies.registry import length_scale_for, policy_kind
 
     scale = length_scale_for(name, config.pull_length_scale)
     weights = checkpoint_path(name, config)
+    if policy_kind(name).simulated_only:  # its uniform candidates and nudges draw from the scene's own stream, whatever ran before
+        return make_policy(name, seed, weights, config.backend, config.task, scale)
     # Everything that makes the policy: one process may evaluate several checkpoints in turn (an ablation).
     stamp = weights.stat().st_mtime_ns if weights is not None and weights.exists() else None
     key = (name, config.task, scale, config.backend, str(weights), stamp)

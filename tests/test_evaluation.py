@@ -219,6 +219,15 @@ def test_one_process_evaluating_two_checkpoints_in_turn_runs_each_with_its_own_w
     assert not torch.equal(a, b)
 
 
+def test_the_oracles_draw_from_each_scenes_own_stream_whatever_a_worker_ran_before():
+    from robot_app.evaluation import _policy
+
+    config = EvalConfig(policies=("oracle", "oracle_expected"), task="align")
+    for name in config.policies:
+        _policy(name, 1_000_000, config)  # the scene a worker happened to run first
+        assert _policy(name, 1_000_002, config).config.seed == 1_000_002
+
+
 def test_an_evaluation_stopped_midway_leaves_the_tables_of_the_scenes_it_finished(tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
