@@ -289,7 +289,7 @@ def _policy(name: str, seed: int, config: EvalConfig):
 
     scale = length_scale_for(name, config.pull_length_scale)
     weights = checkpoint_path(name, config)
-    if policy_kind(name).simulated_only:  # its uniform candidates and nudges draw from the scene's own stream, whatever ran before
+    if policy_kind(name).simulated_only:  # its random candidates and nudges: the scene's own stream, not a worker's
         return make_policy(name, seed, weights, config.backend, config.task, scale)
     # Everything that makes the policy: one process may evaluate several checkpoints in turn (an ablation).
     stamp = weights.stat().st_mtime_ns if weights is not None and weights.exists() else None

@@ -225,9 +225,12 @@ def test_run_trial_and_replay_summary_from_the_command_line(tmp_path):
     lines = [line for line in summary.stdout.splitlines() if line.strip()[:1].isdigit()]
     assert len(lines) == 2 and summary.stdout.splitlines()[-1] == "stopped: 1 actions made"
     record = out / "trial.jsonl"  # as a trial still running (or killed) leaves it: no end line
-    record.write_text("".join(line for line in record.read_text().splitlines(keepends=True) if '"kind": "end"' not in line))
-    running = subprocess.run(cmd + ["replay", str(out), "--summary"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert running.returncode == 0 and running.stdout.splitlines()[-1].startswith("no end line yet: the trial is still running")
+    kept = [line for line in record.read_text().splitlines(keepends=True) if '"kind": "end"' not in line]
+    record.write_text("".join(kept))
+    running = subprocess.run(cmd + ["replay", str(out), "--summary"], cwd=ROOT, capture_output=True, text=True,
+                             timeout=60)
+    assert running.returncode == 0
+    assert running.stdout.splitlines()[-1].startswith("no end line yet: the trial is still running")
     missing = subprocess.run(cmd + ["replay", str(tmp_path / "nope"), "--summary"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "no trial record" in missing.stderr
 
