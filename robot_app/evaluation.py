@@ -281,15 +281,14 @@ def set_aside(out: Path, policy: str, tag: str) -> int:
 
 
 def _policy(name: str, seed: int, config: EvalConfig):
-    from robot_app.trial_setup import make_policy
-
-    if name == "random":
-        return make_policy(name, seed, task=config.task)  # its own stream per scene, reproducible
     from policies.registry import length_scale_for, policy_kind
+    from robot_app.trial_setup import make_policy
 
     scale = length_scale_for(name, config.pull_length_scale)
     weights = checkpoint_path(name, config)
-    if policy_kind(name).simulated_only:  # its random candidates and nudges: the scene's own stream, not a worker's
+    if name == "random" or policy_kind(name).simulated_only:
+        # Built per scene: their random pulls (the oracles' candidates and nudges) draw from the scene's own stream,
+        # whatever this worker ran before, so a scene's row does not depend on the schedule.
         return make_policy(name, seed, weights, config.backend, config.task, scale)
     # Everything that makes the policy: one process may evaluate several checkpoints in turn (an ablation).
     stamp = weights.stat().st_mtime_ns if weights is not None and weights.exists() else None

@@ -27,13 +27,13 @@ def documented_commands(text: str) -> Iterator[str]:
         yield inline.replace("\n", " ")
 
 
-def resolve(words: list[str], group: typer.core.TyperGroup) -> tuple[list[str], object, list[str]]:
-    """The command path the words name, the command, and the words after it."""
+def resolve(words: list[str], group: typer.core.TyperGroup) -> tuple[list[str], object | None, list[str]]:
+    """The command path the words name, the command (None: no such command), and the words after it."""
     command: object = group
     path: list[str] = []
     while hasattr(command, "commands") and words and not words[0].startswith("-"):
         if words[0] not in command.commands:
-            raise AssertionError(f"no command `{' '.join(['robot-app', *path, words[0]])}`")
+            return [*path, words[0]], None, words[1:]
         command = command.commands[words[0]]
         path.append(words[0])
         words = words[1:]
@@ -52,10 +52,9 @@ def problems(line: str, root: typer.core.TyperGroup) -> list[str]:
             words = parent + words  # a sibling of the first command
         elif i > 0:
             words = [*parent, command_name, *words]  # more options of the same command
-        try:
-            path, command, rest = resolve(words, root)
-        except AssertionError as exc:
-            found.append(str(exc))
+        path, command, rest = resolve(words, root)
+        if command is None:
+            found.append(f"no command `{' '.join(['robot-app', *path])}`")
             continue
         parent, command_name = path[:-1], (path[-1] if path else "")
         if hasattr(command, "commands"):
