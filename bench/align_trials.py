@@ -47,5 +47,6 @@ def run_in_pool(out: Path, jobs: Sequence[tuple], run: Callable[[tuple], dict], 
         for row in pool.imap_unordered(run, jobs):
             with (out / "results.jsonl").open("a") as fh:
                 fh.write(json.dumps(row) + "\n")
-            print(f"seed {row['seed']}: IoU {row['ious'][0]:.3f} -> {row['ious'][-1]:.3f} in {row['actions']} actions",
+            measure, values = ("IoU", row["ious"]) if row.get("ious") else ("coverage", row["coverages"])
+            print(f"seed {row['seed']}: {measure} {values[0]:.3f} -> {values[-1]:.3f} in {row['actions']} actions",
                   flush=True)

@@ -37,7 +37,7 @@ DEFAULT_CHECKPOINT = policy_kind("action_field").default_checkpoint
 class ActionFieldPolicy:
     def __init__(self, net: ActionFieldNet, threads: int | None = None, mirror_average: bool = True,
                  backend: str = "torch", checkpoint: Path | None = None, precision: str = "auto",
-                 length_scale: float = 1.0) -> None:
+                 length_scale: float = 1.0, score_blur_px: float = 0.0) -> None:
         # Its own copy with the batch norms folded into the convolutions (the
         # same maps to 1e-4, one pass over the data fewer a layer), laid out
         # channels-last, which runs the convolutions ~10 % faster on the CPU.
@@ -54,6 +54,10 @@ class ActionFieldPolicy:
         self.mirror_average = mirror_average
         # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
         self.length_scale = check_length_scale(length_scale)
+        # The score map blurred over the garment (Gaussian sigma, policy pixels) before the picks: a pull's outcome
+        # varies between 1-pixel nudges as much as between pulls (docs/expert_data.md), so the pick is the centre
+        # of a region that scores high rather than a single pixel's peak. 0: the network's own map.
+        self.score_blur_px = check_score_blur(score_blur_px)
         self.name = "action_field" if mirror_average else "action_field_single"
         if threads is not None:
             torch.set_num_threads(threads)
@@ -75,9 +79,10 @@ class ActionFieldPolicy:
     @classmethod
     def from_checkpoint(cls, path: Path = DEFAULT_CHECKPOINT, threads: int | None = None,
                         mirror_average: bool = True, backend: str = "torch",
-                        precision: str = "auto", length_scale: float = 1.0) -> "ActionFieldPolicy":
+                        precision: str = "auto", length_scale: float = 1.0,
+                        score_blur_px: float = 0.0) -> "ActionFieldPolicy":
         net, _ = load_checkpoint(path, kind="action_field")
-        return cls(net, threads, mirror_average, backend, path, precision, length_scale)
+        return cls(net, threads, mirror_average, backend, path, precision, length_scale, score_blur_px)
 
     def set_target(self, target_mask: np.ndarray) -> None:
         """The alignment target, a mask of the frame's size; a fixed-target network keeps it and is not told."""
@@ -126,6 +131,8 @@ class ActionFieldPolicy:
         small_mask = self.spec.resize_mask(mask) & mask_inside(mask, self.spec)
         if not small_mask.any():
             small_mask = self.spec.resize_mask(mask)
+        if self.score_blur_px > 0:
+            maps["score"] = blurred_within(maps["score"], small_mask, self.score_blur_px)
         theta = np.arctan2(maps["sin"], maps["cos"])
         H, W = mask.shape
         sx, sy = W / self.spec.width, H / self.spec.height
@@ -215,6 +222,23 @@ def mirror_mean(maps: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             views.append(view)
         out[key] = np.mean(views, axis=0).astype(stack.dtype)
     return out
+
+
+def check_score_blur(sigma_px: float) -> float:
+    """A score blur (Gaussian sigma, policy pixels), checked."""
+    if not 0.0 <= sigma_px <= 8.0:
+        raise PolicyError(f"score blur {sigma_px} px is outside 0-8: give a sigma such as 1.5 (0: no blur)")
+    return float(sigma_px)
+
+
+def blurred_within(score: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``score`` blurred by a Gaussian over the ``mask`` pixels only (normalised convolution: the table's
+    scores never leak in); outside the mask the map is left as it was."""
+    weight = mask.astype(np.float32)
+    blur = lambda a: cv2.GaussianBlur(a, (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)  # noqa: E731
+    total = blur(weight)
+    inside = blur(score.astype(np.float32) * weight) / np.maximum(total, 1e-6)
+    return np.where(mask, inside, score).astype(np.float32)
 
 
 def mask_inside(mask: np.ndarray, spec: PolicyImageSpec) -> np.ndarray:

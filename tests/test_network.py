@@ -238,6 +238,35 @@ def test_a_pull_length_scale_lengthens_every_pull_within_the_heads_range_and_is_
         make_policy("heuristic", length_scale=1.4, task="align")
 
 
+def test_a_blurred_score_picks_the_centre_of_a_high_region_over_a_lone_peak_and_ignores_the_table():
+    from drivers import CameraIntrinsics
+    from policies.action_field import blurred_within, check_score_blur
+
+    score = np.zeros((48, 64), np.float32)
+    mask = np.zeros((48, 64), bool)
+    mask[10:40, 10:50] = True
+    score[20:29, 30:39] = 0.8  # a region that scores high
+    score[15, 15] = 1.0  # one pixel's peak, higher
+    score[~mask] = 5.0  # the table's scores must not leak in
+    assert np.unravel_index(np.argmax(np.where(mask, score, -np.inf)), score.shape) == (15, 15)
+    blurred = blurred_within(score, mask, 2.0)
+    assert np.unravel_index(np.argmax(np.where(mask, blurred, -np.inf)), score.shape) == (24, 34)
+    assert blurred[mask].max() <= 1.0 and np.array_equal(blurred[~mask], score[~mask])
+    flat = np.where(mask, 0.3, 5.0).astype(np.float32)  # a uniform map stays uniform up to the mask's edge
+    assert np.allclose(blurred_within(flat, mask, 2.0)[mask], 0.3, atol=1e-5)
+    torch.manual_seed(0)
+    net = ActionFieldNet(NetworkConfig(width=64, height=48)).eval()
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    frame = Frame(rgb, np.ones((96, 128), np.float32), CameraIntrinsics(128, 96, 100, 100, 63.5, 47.5), 0.0)
+    big = np.zeros((96, 128), bool)
+    big[20:80, 20:100] = True
+    plain, blurred_policy = ActionFieldPolicy(net), ActionFieldPolicy(net, score_blur_px=3.0)
+    a, b = plain.act(frame, big).action, blurred_policy.act(frame, big).action
+    assert (a.x_px, a.y_px) != (b.x_px, b.y_px)  # a random network's map is rough: the blur moves its pick
+    with pytest.raises(PolicyError, match="outside 0-8"):
+        check_score_blur(-1.0)
+
+
 def _perturbed(net: ActionFieldNet, seed: int = 0) -> ActionFieldNet:
     """``net`` with every weight nudged, so that a channel whose weights start at zero starts to count."""
     gen = torch.Generator().manual_seed(seed)

@@ -1,0 +1,91 @@
+"""Trials of the shipped action field with its score map blurred before the pick (an experiment).
+
+    python bench/blurred_score.py --task smooth --sigma 2 --scenes 30 --workers 2 --out results/evaluations/blur2
+    robot-app compare results/evaluations/blur2:action_field_blurred results/evaluations/smoothing:action_field
+    (--task align: against results/evaluations/align_hab_rgb:action_field)
+
+A pull's outcome varies between its 1-pixel nudges as much as between different pulls (docs/expert_data.md, "What
+a ranker can win"), so the pixel at the score map's peak may be a chance high of the network's estimate. Blurring
+the score over the garment (``ActionFieldPolicy(score_blur_px=...)``, a Gaussian of ``--sigma`` policy pixels)
+picks the centre of a region that scores high instead. Scenes, stop rule and rows are ``robot-app eval``'s (hard
+long sleeves from seed 1,000,000; ``--task align``: 36 actions to the paper's target), so the folder pairs with its
+folders; each runs on the runtime of the folder it pairs with (``BACKEND``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
+
+NAME = "action_field_blurred"
+# The runtime of the folders these pair with: results/evaluations/smoothing (torch), align_hab_rgb (OpenVINO).
+BACKEND = {"smooth": "torch", "align": "openvino"}
+_POLICY = None  # the blurred action field, loaded once a worker
+
+
+def smoothing_trial_row(cell, seed: int, policy, name: str, out: Path) -> dict:
+    """One smoothing trial as a row of eval's results.jsonl (eval's stop rule: 10 actions, plateau 3 x 0.01)."""
+    from robot_app.trial_setup import SimTrialSetup, runner_on_cell
+    from trials.runner import TrialConfig
+    from trials.stopping import StopRule
+
+    setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400)
+    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"long_sleeve_hard_{seed}_{name}",
+                            TrialConfig(stop=StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3),
+                                        rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
+                            echo=lambda _: None)
+    result = runner.run()
+    return {"policy": name, "category": "long_sleeve", "difficulty": "hard", "seed": seed,
+            "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
+            **({"ious": result.ious} if result.ious else {})}
+
+
+def _init(task: str, sigma: float) -> None:
+    import os
+
+    import torch
+
+    from policies.action_field import check_score_blur
+    from policies.registry import make_policy
+
+    global _POLICY
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    _POLICY = make_policy("action_field", task=task, backend=BACKEND[task])
+    _POLICY.score_blur_px = check_score_blur(sigma)
+
+
+def _run(job: tuple[int, Path, str]) -> dict:
+    from robot_app.sim_setup import make_sim_cell
+
+    seed, out, task = job
+    cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
+    row = alignment_trial_row if task == "align" else smoothing_trial_row
+    return row(cell, seed, _POLICY, NAME, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", choices=("smooth", "align"), default="smooth")
+    parser.add_argument("--sigma", type=float, default=2.0, help="Gaussian sigma of the blur, policy pixels (0-8)")
+    parser.add_argument("--scenes", type=int, default=30)
+    parser.add_argument("--first-seed", type=int, default=1_000_000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    if not 0 < args.sigma <= 8:
+        parser.error(f"--sigma {args.sigma} is outside 0-8 policy pixels")
+    seeds = seeds_to_run(args.out, args.first_seed, args.scenes,
+                         {"policies": [NAME], "task": args.task, "sigma_px": args.sigma})
+    if not seeds:
+        print(f"{args.out}: all {args.scenes} scenes are done")
+        return
+    print(f"{len(seeds)} scenes to run, score blur sigma {args.sigma} px, task {args.task}", flush=True)
+    run_in_pool(args.out, [(s, args.out, args.task) for s in seeds], _run, args.workers, _init,
+                (args.task, args.sigma))
+
+
+if __name__ == "__main__":
+    main()
