@@ -25,19 +25,20 @@ BACKEND = {"smooth": "torch", "align": "openvino"}
 _POLICY = None  # the blurred action field, loaded once a worker
 
 
-def smoothing_trial_row(cell, seed: int, policy, name: str, out: Path) -> dict:
-    """One smoothing trial as a row of eval's results.jsonl (eval's stop rule: 10 actions, plateau 3 x 0.01)."""
+def smoothing_trial_row(cell, garment: str, seed: int, policy, name: str, out: Path) -> dict:
+    """One smoothing trial of the hard ``garment`` of ``seed`` as a row of eval's results.jsonl (eval's stop
+    rule: 10 actions, plateau 3 x 0.01)."""
     from robot_app.trial_setup import SimTrialSetup, runner_on_cell
     from trials.runner import TrialConfig
     from trials.stopping import StopRule
 
-    setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400)
-    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"long_sleeve_hard_{seed}_{name}",
+    setup = SimTrialSetup(garment=garment, difficulty="hard", seed=seed, vertices=400)
+    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"{garment}_hard_{seed}_{name}",
                             TrialConfig(stop=StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3),
                                         rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
                             echo=lambda _: None)
     result = runner.run()
-    return {"policy": name, "category": "long_sleeve", "difficulty": "hard", "seed": seed,
+    return {"policy": name, "category": garment, "difficulty": "hard", "seed": seed,
             "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
             **({"ious": result.ious} if result.ious else {})}
 
@@ -57,19 +58,21 @@ def _init(task: str, sigma: float) -> None:
     _POLICY.score_blur_px = check_score_blur(sigma)
 
 
-def _run(job: tuple[int, Path, str]) -> dict:
+def _run(job: tuple[int, Path, str, str]) -> dict:
     from robot_app.sim_setup import make_sim_cell
 
-    seed, out, task = job
-    cell = make_sim_cell("long_sleeve", None, "hard", seed, 400)
-    row = alignment_trial_row if task == "align" else smoothing_trial_row
-    return row(cell, seed, _POLICY, NAME, out)
+    seed, out, task, garment = job
+    cell = make_sim_cell(garment, None, "hard", seed, 400)
+    if task == "align":
+        return alignment_trial_row(cell, seed, _POLICY, NAME, out)
+    return smoothing_trial_row(cell, garment, seed, _POLICY, NAME, out)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", choices=("smooth", "align"), default="smooth")
     parser.add_argument("--sigma", type=float, default=2.0, help="Gaussian sigma of the blur, policy pixels (0-8)")
+    parser.add_argument("--garment", default="long_sleeve", help="smoothing: the catalogue garment (hard crumples)")
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--first-seed", type=int, default=1_000_000)
     parser.add_argument("--workers", type=int, default=2)
@@ -77,13 +80,15 @@ def main() -> None:
     args = parser.parse_args()
     if not 0 < args.sigma <= 8:
         parser.error(f"--sigma {args.sigma} is outside 0-8 policy pixels")
+    if args.task == "align" and args.garment != "long_sleeve":
+        parser.error("--task align runs on the hard long sleeves, as robot-app eval --task align's tables do")
     seeds = seeds_to_run(args.out, args.first_seed, args.scenes,
-                         {"policies": [NAME], "task": args.task, "sigma_px": args.sigma})
+                         {"policies": [NAME], "task": args.task, "category": args.garment, "sigma_px": args.sigma})
     if not seeds:
         print(f"{args.out}: all {args.scenes} scenes are done")
         return
     print(f"{len(seeds)} scenes to run, score blur sigma {args.sigma} px, task {args.task}", flush=True)
-    run_in_pool(args.out, [(s, args.out, args.task) for s in seeds], _run, args.workers, _init,
+    run_in_pool(args.out, [(s, args.out, args.task, args.garment) for s in seeds], _run, args.workers, _init,
                 (args.task, args.sigma))
 
 
