@@ -8,6 +8,11 @@ would have executed there (its length clipped into the action field's range, as 
 generator's oracle is), so the two firsts' gains, paired by state, compare the two policies one decision
 at a time, on the states trials reach (the store's rollouts), with far more decisions than trials give. The
 gain of each rank says whether a policy's order among its own best pulls means anything.
+
+    python bench/proposer_picks.py --store data/long_sleeve_align_expert_r2 --score-of policies/checkpoints/action_field_align.pt --task align
+
+says instead whether the network's best score at a state tells how much its pick there gains (a stop rule on
+the score would need it to).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from policies.inference import file_digest
 from policies.store import PROPOSERS, ROLLOUTS, DataStore
 
 STEP_BANDS = ((0, 0), (1, 3), (4, 9))
+LATE_BANDS = ((10, 19), (20, 35))
 
 
 def mean_se(values: np.ndarray) -> str:
@@ -59,7 +65,9 @@ def report(store_path: Path, label: str) -> list[str]:
              "", "| states | step | action field's pick | heuristic's pick | paired difference | the state's best pull |",
              "| --- | --- | --- | --- | --- | --- |"]
     best = np.asarray(best)
-    for lo, hi in ((0, 9), *STEP_BANDS):
+    # An alignment store's rollouts run to 36 actions: its later states get bands of their own.
+    bands = ((0, 9), *STEP_BANDS) if steps.max() <= 9 else ((0, int(steps.max())), *STEP_BANDS, *LATE_BANDS)
+    for lo, hi in bands:
         sel = (steps >= lo) & (steps <= hi)
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
@@ -81,17 +89,60 @@ def report(store_path: Path, label: str) -> list[str]:
     return lines
 
 
+def score_check(store_path: Path, checkpoint: Path, task: str) -> list[str]:
+    """Does the network's best score at a state say how much its pick there gains? (It proposed the store's
+    action-field pulls when ``checkpoint`` is the generation's.) By band of actions before the state."""
+    from policies.registry import make_policy
+
+    policy = make_policy("action_field", checkpoint=checkpoint, task=task)
+    store = DataStore.open(store_path)
+    scenes, samples = store.read_scenes(), store.read_samples()
+    label = "iou_delta" if task == "align" else "coverage_delta"
+    field = PROPOSERS.index("action_field")
+    order = np.argsort(samples["scene"], kind="stable")
+    bounds = np.searchsorted(samples["scene"][order], np.arange(store.n_scenes + 1))
+    tops, gains, steps = [], [], []
+    for row in range(store.n_scenes):
+        rows = order[bounds[row] : bounds[row + 1]]
+        mine = rows[samples["proposer"][rows] == field]
+        if not len(mine):
+            continue
+        if task == "align":
+            policy.set_target(scenes["target"][row])
+        height = scenes["height"][row] if "height" in scenes and policy.reads_height else None
+        tops.append(float(policy.maps(scenes["rgb"][row], height)["score"][scenes["mask"][row]].max()))
+        gains.append(float(samples[label][mine[0]]))
+        steps.append(int(scenes["step"][row]))
+    tops, gains, steps = np.asarray(tops), np.asarray(gains), np.asarray(steps)
+    lines = [f"{store_path}: the best score of {checkpoint.name} at each state against the {label} of its pick",
+             "| actions before | states | mean best score | mean gain of the pick | correlation |", "| --- " * 5 + "|"]
+    for lo, hi in ((0, int(steps.max())), *STEP_BANDS, *(LATE_BANDS if steps.max() > 9 else ())):
+        sel = (steps >= lo) & (steps <= hi)
+        if sel.sum() > 2:
+            lines.append(f"| {lo}-{hi} | {sel.sum()} | {tops[sel].mean():.4f} | {gains[sel].mean():+.4f} | "
+                         f"{np.corrcoef(tops[sel], gains[sel])[0, 1]:+.2f} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--store", type=Path, action="append", required=True)
     parser.add_argument("--label", default="coverage_delta")
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--score-of", type=Path, metavar="CHECKPOINT",
+                        help="instead: how well this network's best score at a state tells its pick's gain there")
+    parser.add_argument("--task", choices=("smooth", "align"), default="smooth", help="with --score-of")
     args = parser.parse_args()
-    lines = [line for store in args.store for line in [*report(store, args.label), ""]]
+    if args.score_of:
+        lines = [line for store in args.store for line in [*score_check(store, args.score_of, args.task), ""]]
+        command = f"--score-of {args.score_of} --task {args.task}"
+    else:
+        lines = [line for store in args.store for line in [*report(store, args.label), ""]]
+        command = f"--label {args.label}"
     text = "\n".join(lines)
     print(text)
     if args.out:
-        args.out.write_text(f"$ python bench/proposer_picks.py {' '.join(f'--store {s}' for s in args.store)} --label {args.label}\n\n{text}")
+        args.out.write_text(f"$ python bench/proposer_picks.py {' '.join(f'--store {s}' for s in args.store)} {command}\n\n{text}")
 
 
 if __name__ == "__main__":

@@ -45,3 +45,17 @@ def test_a_label_the_store_lacks_is_refused(tmp_path) -> None:
     _store(tmp_path / "s", [(0, [(FIELD, 0.05), (HEURISTIC, 0.01)])])
     with pytest.raises(SystemExit, match="no 'view_coverage_delta' label"):
         report(tmp_path / "s", "view_coverage_delta")
+
+
+def test_an_alignment_stores_later_states_get_bands_of_their_own(tmp_path) -> None:
+    _store(tmp_path / "s", [
+        (0, [(FIELD, 0.05), (HEURISTIC, 0.01), (UNIFORM, 0.00)]),
+        (12, [(FIELD, -0.02), (HEURISTIC, 0.00)]),
+        (14, [(FIELD, -0.04), (HEURISTIC, 0.00)]),
+        (25, [(FIELD, -0.01), (HEURISTIC, 0.01)]),
+        (30, [(FIELD, -0.03), (HEURISTIC, 0.01)]),
+    ])
+    text = "\n".join(report(tmp_path / "s", "coverage_delta"))
+    assert "| 5 | 0-30 |" in text  # all states, up to the last step stored
+    assert "| 2 | 10-19 | -0.0300" in text and "| 2 | 20-35 | -0.0200" in text
+    assert "| 0-9 |" not in text

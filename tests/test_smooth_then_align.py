@@ -1,4 +1,4 @@
-"""bench/smooth_then_align.py: the smoothing policy's first N decisions of a trial, then the alignment policy's."""
+"""bench/smooth_then_align.py and bench/align_then_heuristic.py: one policy's first N decisions of a trial, then another's."""
 
 from __future__ import annotations
 
@@ -39,3 +39,18 @@ def test_the_smoothing_policy_decides_first_then_the_alignment_policy_and_a_new_
     assert smoothing.tables == alignment.tables == ["plane"]  # both may read the cloth's height
     staged.set_target(target)  # the next trial
     assert staged.act(None, mask).action.x_px == 1.0
+
+
+def test_the_hand_over_gives_both_policies_the_target_and_the_second_acts_after_n_decisions():
+    from bench.align_then_heuristic import HandOver
+
+    model, heuristic = _Fixed(1.0), _Fixed(2.0)
+    handed = HandOver(model, heuristic, first_actions=3)
+    target = np.ones((4, 4), bool)
+    handed.set_target(target)
+    mask = np.ones((4, 4), bool)
+    assert [handed.act(None, mask).action.x_px for _ in range(5)] == [1.0, 1.0, 1.0, 2.0, 2.0]
+    assert model.targets == heuristic.targets == [target]  # both align to it
+    handed.set_target(target)  # the next trial starts with the model again
+    assert handed.act(None, mask).action.x_px == 1.0
+    assert [HandOver(model, heuristic, 0).act(None, mask).action.x_px for _ in range(2)] == [2.0, 2.0]
