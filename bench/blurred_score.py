@@ -9,7 +9,10 @@ a ranker can win"), so the pixel at the score map's peak may be a chance high of
 the score over the garment (``ActionFieldPolicy(score_blur_px=...)``, a Gaussian of ``--sigma`` policy pixels)
 picks the centre of a region that scores high instead. Scenes, stop rule and rows are ``robot-app eval``'s (hard
 long sleeves from seed 1,000,000; ``--task align``: 36 actions to the paper's target), so the folder pairs with its
-folders; each runs on the runtime of the folder it pairs with (``BACKEND``).
+folders; each runs on the runtime of the folder it pairs with (``BACKEND``). A trial here and one of ``robot-app
+eval`` from the same scene are two draws (eval restores the crumpled state from a snapshot, here the cell is fresh,
+and the simulated cloth is chaotic), so ``--sigma 0`` runs the shipped model through this same path: its trials
+are the blurred ones' action for action until the blur first moves a pick.
 """
 
 from __future__ import annotations
@@ -58,37 +61,39 @@ def _init(task: str, sigma: float) -> None:
     _POLICY.score_blur_px = check_score_blur(sigma)
 
 
-def _run(job: tuple[int, Path, str, str]) -> dict:
+def _run(job: tuple[int, Path, str, str, str]) -> dict:
     from robot_app.sim_setup import make_sim_cell
 
-    seed, out, task, garment = job
+    seed, out, task, garment, name = job
     cell = make_sim_cell(garment, None, "hard", seed, 400)
     if task == "align":
-        return alignment_trial_row(cell, seed, _POLICY, NAME, out)
-    return smoothing_trial_row(cell, garment, seed, _POLICY, NAME, out)
+        return alignment_trial_row(cell, seed, _POLICY, name, out)
+    return smoothing_trial_row(cell, garment, seed, _POLICY, name, out)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", choices=("smooth", "align"), default="smooth")
-    parser.add_argument("--sigma", type=float, default=2.0, help="Gaussian sigma of the blur, policy pixels (0-8)")
+    parser.add_argument("--sigma", type=float, default=2.0,
+                        help="Gaussian sigma of the blur, policy pixels (0-8; 0: the shipped model unblurred, as a baseline)")
     parser.add_argument("--garment", default="long_sleeve", help="smoothing: the catalogue garment (hard crumples)")
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--first-seed", type=int, default=1_000_000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    if not 0 < args.sigma <= 8:
+    if not 0 <= args.sigma <= 8:
         parser.error(f"--sigma {args.sigma} is outside 0-8 policy pixels")
+    name = NAME if args.sigma > 0 else "action_field"  # 0: the shipped model through this same code path
     if args.task == "align" and args.garment != "long_sleeve":
         parser.error("--task align runs on the hard long sleeves, as robot-app eval --task align's tables do")
     seeds = seeds_to_run(args.out, args.first_seed, args.scenes,
-                         {"policies": [NAME], "task": args.task, "category": args.garment, "sigma_px": args.sigma})
+                         {"policies": [name], "task": args.task, "category": args.garment, "sigma_px": args.sigma})
     if not seeds:
         print(f"{args.out}: all {args.scenes} scenes are done")
         return
     print(f"{len(seeds)} scenes to run, score blur sigma {args.sigma} px, task {args.task}", flush=True)
-    run_in_pool(args.out, [(s, args.out, args.task, args.garment) for s in seeds], _run, args.workers, _init,
+    run_in_pool(args.out, [(s, args.out, args.task, args.garment, name) for s in seeds], _run, args.workers, _init,
                 (args.task, args.sigma))
 
 
