@@ -54,9 +54,9 @@ class ActionFieldPolicy:
         self.mirror_average = mirror_average
         # Every pull's length times this, kept inside what the distance head can say (docs/expert_data.md).
         self.length_scale = check_length_scale(length_scale)
-        # The score map blurred over the garment (Gaussian sigma, policy pixels) before the picks: a pull's outcome
-        # varies between 1-pixel nudges as much as between pulls (docs/expert_data.md), so the pick is the centre
-        # of a region that scores high rather than a single pixel's peak. 0: the network's own map.
+        # An experiment's option: the score map blurred over the garment (Gaussian sigma, policy pixels) before the
+        # picks, the centre of a region that scores high rather than one pixel's peak. Measured level in smoothing and
+        # worse in alignment (docs/expert_data.md, "A blurred score?"), so every policy runs 0: the network's own map.
         self.score_blur_px = check_score_blur(score_blur_px)
         self.name = "action_field" if mirror_average else "action_field_single"
         if threads is not None:
@@ -234,10 +234,11 @@ def check_score_blur(sigma_px: float) -> float:
 def blurred_within(score: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
     """``score`` blurred by a Gaussian over the ``mask`` pixels only (normalised convolution: the table's
     scores never leak in); outside the mask the map is left as it was."""
+    def blur(image: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(image, (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)
+
     weight = mask.astype(np.float32)
-    blur = lambda a: cv2.GaussianBlur(a, (0, 0), sigma_px, borderType=cv2.BORDER_REPLICATE)  # noqa: E731
-    total = blur(weight)
-    inside = blur(score.astype(np.float32) * weight) / np.maximum(total, 1e-6)
+    inside = blur(score.astype(np.float32) * weight) / np.maximum(blur(weight), 1e-6)
     return np.where(mask, inside, score).astype(np.float32)
 
 
