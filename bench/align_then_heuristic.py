@@ -13,37 +13,11 @@ align``'s (an experiment, not a policy of the product).
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import numpy as np
-
-from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
-from policies.base import PolicyDecision
+from bench.align_trials import HandOver, alignment_trial_row, run_in_pool, seeds_to_run
 
 NAME = "align_then_heuristic"
-
-
-class HandOver:
-    """``first`` for the first ``first_actions`` decisions of a trial, then ``then``; both are told the target."""
-
-    name = NAME
-
-    def __init__(self, first, then, first_actions: int) -> None:
-        self.first, self.then, self.first_actions = first, then, first_actions
-        self.decisions = 0
-
-    def set_target(self, target_mask: np.ndarray) -> None:
-        for policy in (self.first, self.then):
-            policy.set_target(target_mask)
-        self.decisions = 0  # a new trial
-
-    def act(self, frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
-        t0 = time.perf_counter()
-        self.decisions += 1
-        policy = self.first if self.decisions <= self.first_actions else self.then
-        decision = policy.act(frame, mask, k)
-        return PolicyDecision(decision.action, decision.candidates, decision.field, time.perf_counter() - t0)
 
 
 _POLICY: HandOver | None = None
@@ -60,7 +34,7 @@ def _init(first_actions: int) -> None:
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
     _POLICY = HandOver(make_policy("action_field", task="align", backend="openvino"),
-                       make_policy("heuristic", task="align"), first_actions)
+                       make_policy("heuristic", task="align"), first_actions, NAME)
 
 
 def _run(job: tuple[int, Path]) -> dict:

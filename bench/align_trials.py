@@ -5,8 +5,41 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+import numpy as np
+
+from policies.base import PolicyDecision
+
+
+class HandOver:
+    """``first`` for the first ``first_actions`` decisions of a trial, then ``then``. The target goes to ``then``,
+    and to ``first`` too unless it does not align (``first_aligns=False``: a smoothing policy); the table goes to
+    both that read the cloth's height."""
+
+    def __init__(self, first, then, first_actions: int, name: str, first_aligns: bool = True) -> None:
+        self.first, self.then, self.first_actions, self.name = first, then, first_actions, name
+        self.first_aligns = first_aligns
+        self.decisions = 0
+
+    def set_target(self, target_mask: np.ndarray) -> None:
+        for policy in (self.first, self.then) if self.first_aligns else (self.then,):
+            policy.set_target(target_mask)
+        self.decisions = 0  # a new trial
+
+    def set_table(self, T_base_camera: np.ndarray, plane) -> None:
+        for policy in (self.first, self.then):
+            if hasattr(policy, "set_table"):
+                policy.set_table(T_base_camera, plane)
+
+    def act(self, frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
+        t0 = time.perf_counter()
+        self.decisions += 1
+        policy = self.first if self.decisions <= self.first_actions else self.then
+        decision = policy.act(frame, mask, k)
+        return PolicyDecision(decision.action, decision.candidates, decision.field, time.perf_counter() - t0)
 
 
 def alignment_trial_row(cell, seed: int, policy, name: str, out: Path) -> dict:

@@ -13,41 +13,19 @@ this by a stop rule ended behind: docs/alignment.md, "Smoothing first"). Scenes,
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import numpy as np
-
-from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
-from policies.base import PolicyDecision
+from bench.align_trials import HandOver, alignment_trial_row, run_in_pool, seeds_to_run
 
 NAME = "smooth_then_align"
 
 
-class SmoothThenAlign:
-    """The smoothing policy for the first ``smooth_actions`` decisions of a trial, then the alignment policy."""
-
-    name = NAME
+class SmoothThenAlign(HandOver):
+    """The smoothing policy for the first ``smooth_actions`` decisions of a trial, then the alignment policy (only
+    it is told the target)."""
 
     def __init__(self, smoothing, alignment, smooth_actions: int) -> None:
-        self.smoothing, self.alignment, self.smooth_actions = smoothing, alignment, smooth_actions
-        self.decisions = 0
-
-    def set_target(self, target_mask: np.ndarray) -> None:
-        self.alignment.set_target(target_mask)
-        self.decisions = 0
-
-    def set_table(self, T_base_camera: np.ndarray, plane) -> None:
-        for policy in (self.smoothing, self.alignment):
-            if hasattr(policy, "set_table"):
-                policy.set_table(T_base_camera, plane)
-
-    def act(self, frame, mask: np.ndarray, k: int = 5) -> PolicyDecision:
-        t0 = time.perf_counter()
-        self.decisions += 1
-        policy = self.smoothing if self.decisions <= self.smooth_actions else self.alignment
-        decision = policy.act(frame, mask, k)
-        return PolicyDecision(decision.action, decision.candidates, decision.field, time.perf_counter() - t0)
+        super().__init__(smoothing, alignment, smooth_actions, NAME, first_aligns=False)
 
 
 _POLICY: SmoothThenAlign | None = None

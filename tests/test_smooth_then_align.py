@@ -42,10 +42,10 @@ def test_the_smoothing_policy_decides_first_then_the_alignment_policy_and_a_new_
 
 
 def test_the_hand_over_gives_both_policies_the_target_and_the_second_acts_after_n_decisions():
-    from bench.align_then_heuristic import HandOver
+    from bench.align_trials import HandOver
 
     model, heuristic = _Fixed(1.0), _Fixed(2.0)
-    handed = HandOver(model, heuristic, first_actions=3)
+    handed = HandOver(model, heuristic, first_actions=3, name="align_then_heuristic")
     target = np.ones((4, 4), bool)
     handed.set_target(target)
     mask = np.ones((4, 4), bool)
@@ -53,4 +53,4 @@ def test_the_hand_over_gives_both_policies_the_target_and_the_second_acts_after_
     assert model.targets == heuristic.targets == [target]  # both align to it
     handed.set_target(target)  # the next trial starts with the model again
     assert handed.act(None, mask).action.x_px == 1.0
-    assert [HandOver(model, heuristic, 0).act(None, mask).action.x_px for _ in range(2)] == [2.0, 2.0]
+    assert [HandOver(model, heuristic, 0, "h").act(None, mask).action.x_px for _ in range(2)] == [2.0, 2.0]
