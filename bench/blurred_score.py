@@ -1,8 +1,8 @@
 """Trials of the shipped action field with its score map blurred before the pick (an experiment).
 
     python bench/blurred_score.py --task smooth --sigma 2 --scenes 30 --workers 2 --out results/evaluations/blur2
-    robot-app compare results/evaluations/blur2:action_field_blurred results/evaluations/smoothing:action_field
-    (--task align: against results/evaluations/align_hab_rgb:action_field)
+    python bench/blurred_score.py --task smooth --sigma 0 --scenes 30 --workers 2 --out results/evaluations/blur0
+    robot-app compare results/evaluations/blur2:action_field_blurred results/evaluations/blur0:action_field
 
 A pull's outcome varies between its 1-pixel nudges as much as between different pulls (docs/expert_data.md, "What
 a ranker can win"), so the pixel at the score map's peak may be a chance high of the network's estimate. Blurring
