@@ -1,5 +1,5 @@
-"""Alignment trials of an experimental policy on `robot-app eval --task align`'s scenes, in a folder that pairs with
-its folders: the same hard long sleeves, stop rule and rows, resumed per seed (the bench scripts' shared part)."""
+"""Trials of an experimental policy on `robot-app eval`'s scenes (alignment by default), in a folder that pairs with
+its folders: the same hard scenes, stop rule and rows, resumed per seed (the bench scripts' shared part)."""
 
 from __future__ import annotations
 
@@ -42,21 +42,28 @@ class HandOver:
         return PolicyDecision(decision.action, decision.candidates, decision.field, time.perf_counter() - t0)
 
 
-def alignment_trial_row(cell, seed: int, policy, name: str, out: Path) -> dict:
-    """One trial of ``policy`` on ``cell`` (the hard long sleeve of ``seed``) as a row of eval's results.jsonl."""
+def trial_row(cell, seed: int, policy, name: str, out: Path, task: str = "align", garment: str = "long_sleeve") -> dict:
+    """One trial of ``policy`` on ``cell`` (the hard ``garment`` of ``seed``) as a row of eval's results.jsonl, with
+    eval's stop rule for ``task``: alignment 36 actions or 10 without an IoU gain of 0.01, smoothing 10 or 3."""
     from robot_app.trial_setup import SimTrialSetup, runner_on_cell
     from trials.runner import TrialConfig
     from trials.stopping import StopRule
 
-    setup = SimTrialSetup(garment="long_sleeve", difficulty="hard", seed=seed, vertices=400, task="align")
-    stop = StopRule.for_alignment(36, 0.01, 10)
-    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"long_sleeve_hard_{seed}_{name}",
+    setup = SimTrialSetup(garment=garment, difficulty="hard", seed=seed, vertices=400, task=task)
+    stop = (StopRule.for_alignment(36, 0.01, 10) if task == "align"
+            else StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3))
+    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"{garment}_hard_{seed}_{name}",
                             TrialConfig(stop=stop, rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
                             echo=lambda _: None)
     result = runner.run()
-    return {"policy": name, "category": "long_sleeve", "difficulty": "hard", "seed": seed,
+    return {"policy": name, "category": garment, "difficulty": "hard", "seed": seed,
             "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
-            "ious": result.ious}
+            **({"ious": result.ious} if result.ious else {})}
+
+
+def alignment_trial_row(cell, seed: int, policy, name: str, out: Path) -> dict:
+    """One alignment trial of the hard long sleeve of ``seed`` (``trial_row``)."""
+    return trial_row(cell, seed, policy, name, out)
 
 
 def seeds_to_run(out: Path, first_seed: int, scenes: int, settings: dict) -> list[int]:

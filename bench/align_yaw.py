@@ -120,7 +120,8 @@ def summary(folders: list[Path]) -> str:
     return "\n".join(lines)
 
 
-STEP_BANDS = ((0, 0), (1, 5), (6, 14), (15, 25), (26, 35))
+# Bands of actions before a stored state, over an alignment trial's 36.
+SHAPE_BANDS = ((0, 0), (1, 5), (6, 14), (15, 25), (26, 35))
 
 
 def store_shapes(stores: list[Path]) -> str:
@@ -138,7 +139,7 @@ def store_shapes(stores: list[Path]) -> str:
         iou = inside / np.maximum(area + target_area - inside, 1)
         share, ratio = inside / np.maximum(area, 1), area / np.maximum(target_area, 1)
         for index, rollout in enumerate(ROLLOUTS):
-            for lo, hi in STEP_BANDS:
+            for lo, hi in SHAPE_BANDS:
                 keep = (scenes["rollout"] == index) & (scenes["step"] >= lo) & (scenes["step"] <= hi)
                 if keep.sum() >= 5:
                     lines.append(f"| {path.name} | {rollout} | {lo}-{hi} | {int(keep.sum())} | {iou[keep].mean():.3f} "

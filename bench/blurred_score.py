@@ -20,30 +20,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.align_trials import alignment_trial_row, run_in_pool, seeds_to_run
+from bench.align_trials import run_in_pool, seeds_to_run, trial_row
 
 NAME = "action_field_blurred"
 # The runtime of the folders these pair with: results/evaluations/smoothing (torch), align_hab_rgb (OpenVINO).
 BACKEND = {"smooth": "torch", "align": "openvino"}
 _POLICY = None  # the blurred action field, loaded once a worker
-
-
-def smoothing_trial_row(cell, garment: str, seed: int, policy, name: str, out: Path) -> dict:
-    """One smoothing trial of the hard ``garment`` of ``seed`` as a row of eval's results.jsonl (eval's stop
-    rule: 10 actions, plateau 3 x 0.01)."""
-    from robot_app.trial_setup import SimTrialSetup, runner_on_cell
-    from trials.runner import TrialConfig
-    from trials.stopping import StopRule
-
-    setup = SimTrialSetup(garment=garment, difficulty="hard", seed=seed, vertices=400)
-    runner = runner_on_cell(cell, setup, policy, out / "trials" / f"{garment}_hard_{seed}_{name}",
-                            TrialConfig(stop=StopRule(max_actions=10, plateau_epsilon=0.01, plateau_actions=3),
-                                        rerun=False, repeat_radius_px=32.0, repeat_min_gain=0.01),
-                            echo=lambda _: None)
-    result = runner.run()
-    return {"policy": name, "category": garment, "difficulty": "hard", "seed": seed,
-            "coverages": result.coverages, "actions": result.actions, "stop_reason": result.stop_reason,
-            **({"ious": result.ious} if result.ious else {})}
 
 
 def _init(task: str, sigma: float) -> None:
@@ -66,9 +48,7 @@ def _run(job: tuple[int, Path, str, str, str]) -> dict:
 
     seed, out, task, garment, name = job
     cell = make_sim_cell(garment, None, "hard", seed, 400)
-    if task == "align":
-        return alignment_trial_row(cell, seed, _POLICY, name, out)
-    return smoothing_trial_row(cell, garment, seed, _POLICY, name, out)
+    return trial_row(cell, seed, _POLICY, name, out, task, garment)
 
 
 def main() -> None:

@@ -30,6 +30,21 @@ STEP_BANDS = ((0, 0), (1, 3), (4, 9))
 LATE_BANDS = ((10, 19), (20, 35))
 
 
+def bands_for(steps: np.ndarray) -> tuple[tuple[int, int], ...]:
+    """All states, then the bands of actions before them; an alignment store's rollouts run to 36 actions, so its
+    later states get bands of their own."""
+    if steps.max() <= 9:
+        return ((0, 9), *STEP_BANDS)
+    return ((0, int(steps.max())), *STEP_BANDS, *LATE_BANDS)
+
+
+def pulls_by_state(samples: dict[str, np.ndarray], n_scenes: int) -> list[np.ndarray]:
+    """Each labelled state's pull indices, in the order they were proposed."""
+    order = np.argsort(samples["scene"], kind="stable")
+    bounds = np.searchsorted(samples["scene"][order], np.arange(n_scenes + 1))
+    return [order[bounds[row] : bounds[row + 1]] for row in range(n_scenes)]
+
+
 def mean_se(values: np.ndarray) -> str:
     return f"{values.mean():+.4f} ± {values.std(ddof=1) / np.sqrt(len(values)):.4f}"
 
@@ -43,10 +58,7 @@ def report(store_path: Path, label: str) -> list[str]:
     field, heuristic, uniform = (PROPOSERS.index(n) for n in ("action_field", "heuristic", "random"))
     by_rank: dict[int, list[list[float]]] = {field: [], heuristic: []}
     firsts, steps, rollouts, best, uniform_mean = [], [], [], [], []
-    order = np.argsort(samples["scene"], kind="stable")  # each state's pulls in the order they were proposed
-    bounds = np.searchsorted(samples["scene"][order], np.arange(store.n_scenes + 1))
-    for row in range(store.n_scenes):
-        rows = order[bounds[row] : bounds[row + 1]]
+    for row, rows in enumerate(pulls_by_state(samples, store.n_scenes)):
         who, gain = samples["proposer"][rows], samples[label][rows]
         for proposer, ranks in by_rank.items():
             for k, g in enumerate(gain[who == proposer]):
@@ -65,9 +77,7 @@ def report(store_path: Path, label: str) -> list[str]:
              "", "| states | step | action field's pick | heuristic's pick | paired difference | the state's best pull |",
              "| --- | --- | --- | --- | --- | --- |"]
     best = np.asarray(best)
-    # An alignment store's rollouts run to 36 actions: its later states get bands of their own.
-    bands = ((0, 9), *STEP_BANDS) if steps.max() <= 9 else ((0, int(steps.max())), *STEP_BANDS, *LATE_BANDS)
-    for lo, hi in bands:
+    for lo, hi in bands_for(steps):
         sel = (steps >= lo) & (steps <= hi)
         if sel.sum() > 1:
             a, h = pairs[sel, 0], pairs[sel, 1]
@@ -99,11 +109,8 @@ def score_check(store_path: Path, checkpoint: Path, task: str) -> list[str]:
     scenes, samples = store.read_scenes(), store.read_samples()
     label = "iou_delta" if task == "align" else "coverage_delta"
     field = PROPOSERS.index("action_field")
-    order = np.argsort(samples["scene"], kind="stable")
-    bounds = np.searchsorted(samples["scene"][order], np.arange(store.n_scenes + 1))
     tops, gains, steps = [], [], []
-    for row in range(store.n_scenes):
-        rows = order[bounds[row] : bounds[row + 1]]
+    for row, rows in enumerate(pulls_by_state(samples, store.n_scenes)):
         mine = rows[samples["proposer"][rows] == field]
         if not len(mine):
             continue
@@ -116,7 +123,7 @@ def score_check(store_path: Path, checkpoint: Path, task: str) -> list[str]:
     tops, gains, steps = np.asarray(tops), np.asarray(gains), np.asarray(steps)
     lines = [f"{store_path}: the best score of {checkpoint.name} at each state against the {label} of its pick",
              "| actions before | states | mean best score | mean gain of the pick | correlation |", "| --- " * 5 + "|"]
-    for lo, hi in ((0, int(steps.max())), *STEP_BANDS, *(LATE_BANDS if steps.max() > 9 else ())):
+    for lo, hi in bands_for(steps):
         sel = (steps >= lo) & (steps <= hi)
         if sel.sum() > 2:
             lines.append(f"| {lo}-{hi} | {sel.sum()} | {tops[sel].mean():.4f} | {gains[sel].mean():+.4f} | "
