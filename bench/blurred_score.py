@@ -10,8 +10,8 @@ the score over the garment (``ActionFieldPolicy(score_blur_px=...)``, a Gaussian
 picks the centre of a region that scores high instead. Scenes, stop rule and rows are ``robot-app eval``'s (hard
 long sleeves from seed 1,000,000; ``--task align``: 36 actions to the paper's target), so the folder pairs with its
 folders; each runs on the runtime of the folder it pairs with (``BACKEND``). A trial here and one of an earlier
-``robot-app eval`` folder from the same scene are two draws of it (the first pull's outcome already differs; the
-cloth is chaotic; docs/expert_data.md, "A blurred score?"), so ``--sigma 0`` runs the shipped model through this same path: its trials
+``robot-app eval`` folder made before Dec 25 are two draws of a scene (eval's restore left the solver's warm start
+out; docs/simulation.md, "Known limitations"), so ``--sigma 0`` runs the shipped model through this same path: its trials
 are the blurred ones' action for action until the blur first moves a pick.
 """
 

@@ -17,6 +17,9 @@ from mock_hardware.physics import DEFAULT_PHYSICS, CellPhysics
 from mock_hardware.scene import TIP_CLEAR_XYZ, Appearance, SimCameraConfig, build_cell_xml
 
 
+_SNAPSHOT_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
 class SimulationError(RobotAppError):
     """The physics diverged (NaN or runaway velocities)."""
 
@@ -25,12 +28,9 @@ class SimulationError(RobotAppError):
 class CellSnapshot:
     """Everything needed to put the cell back exactly where it was."""
 
-    qpos: np.ndarray
-    qvel: np.ndarray
-    ctrl: np.ndarray
-    mocap_pos: np.ndarray
-    eq_active: np.ndarray
-    time: float
+    # MuJoCo's integration state (mjSTATE_INTEGRATION): positions, velocities, controls, mocap, equality flags,
+    # time and the solver's warm start, without which a restored cloth leaves the live one's path within a pull.
+    state: np.ndarray
     extra: dict = field(default_factory=dict)
 
 
@@ -90,23 +90,15 @@ class SimCell:
         self._layer_crossings = None
 
     def snapshot(self) -> CellSnapshot:
-        d = self.data
-        return CellSnapshot(
-            d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.mocap_pos.copy(), d.eq_active.copy(), float(d.time),
-            {"layer_crossings": self._layer_crossings},
-        )
+        state = np.empty(mujoco.mj_stateSize(self.model, _SNAPSHOT_STATE))
+        mujoco.mj_getState(self.model, self.data, state, _SNAPSHOT_STATE)
+        return CellSnapshot(state, {"layer_crossings": self._layer_crossings})
 
     def restore(self, snap: CellSnapshot) -> None:
-        d = self.data
-        mujoco.mj_resetData(self.model, d)
-        self.position_mode()
-        d.qpos[:] = snap.qpos
-        d.qvel[:] = snap.qvel
-        d.ctrl[:] = snap.ctrl
-        d.mocap_pos[:] = snap.mocap_pos
-        d.eq_active[:] = snap.eq_active
-        d.time = snap.time
-        mujoco.mj_forward(self.model, d)
+        mujoco.mj_resetData(self.model, self.data)
+        self.position_mode()  # the z actuator's gains live in the model, not in the state
+        mujoco.mj_setState(self.model, self.data, snap.state, _SNAPSHOT_STATE)
+        mujoco.mj_forward(self.model, self.data)
         self._layer_crossings = snap.extra.get("layer_crossings")
 
     def _apply_air_drag(self) -> None:
@@ -128,6 +120,10 @@ class SimCell:
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
         self._check_finite()
+
+    def forward(self) -> None:
+        """Positions, contacts and sensors computed from the state now (mj_step leaves those of its start)."""
+        mujoco.mj_forward(self.model, self.data)
 
     @contextmanager
     def timestep(self, dt_s: float) -> Iterator[None]:

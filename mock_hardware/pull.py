@@ -135,6 +135,7 @@ def _pull_once(
     _lift_and_park(cell, config)
     if settle:
         cell.settle(max_time_s=config.settle_time_s, speed_tol_m_s=config.settle_speed_m_s, min_time_s=0.05)
+    cell.forward()  # the refine rule judges where the cloth ended, not where the last step began
     return _result(True, not reason, slid, times, forces, tcps, reason)
 
 

@@ -29,6 +29,14 @@ def run_refined(cell: SimCell, motion: Callable[[], T], crossings_allowed: int |
     many as the garment has now), or a vertex sunk into the table. Divergence
     at the finest step raises ``SimulationError``.
     """
+    result = _run_refined(cell, motion, crossings_allowed)
+    # After mj_step the positions the camera and the coverage read are those of the last step's start; a restored
+    # snapshot's are its own. Recompute them, so that whatever looks next sees the state a snapshot would keep.
+    cell.forward()
+    return result
+
+
+def _run_refined(cell: SimCell, motion: Callable[[], T], crossings_allowed: int | None) -> T:
     finer = [dt for dt in cell.physics.fine_timesteps_s if dt < cell.dt]
     if not finer:
         return motion()

@@ -105,8 +105,8 @@ class PullTrier:
         objective_before = None if self.objective is None else self.objective()
         outcomes = []
         for action, proposer in proposals:
-            # Every try starts from the restored state, the first too: a restored state is not bit-for-bit
-            # the live one (the solver's warm start is not in a snapshot), and cloth amplifies the difference.
+            # Every try starts from the restored state (a snapshot holds the solver's warm start too, so the
+            # first try's outcome is the one the live state would reach).
             self.cell.restore(before)
             try:
                 command = self.mapper.to_command(action, self.press_force_n)

@@ -89,3 +89,17 @@ def test_no_vertex_sinks_far_into_the_table(hard_tshirt_snapshots):
         cell.restore(snap)
         assert cell.vertices[:, 2].min() > -0.01
 
+
+
+def test_a_restored_state_moves_as_the_live_one():
+    # The solver's warm start is part of the state: without it a restored cloth leaves the live one's path
+    # within a pull, and an evaluation (which restores each scene) and a trial of the same seed differ.
+    live, restored = (SimCell(catalogue_outline("towel"), target_vertices=200) for _ in range(2))
+    for cell in (live, restored):
+        crumple(cell, "easy", 7)
+    restored.restore(restored.snapshot())
+    assert np.array_equal(live.vertices, restored.vertices)  # what a camera sees of each
+    for cell in (live, restored):
+        cell.set_tip_target(cell.tip_xyz + np.array([0.0, 0.0, -0.05]))
+        cell.step(100)
+    assert np.array_equal(live.vertices, restored.vertices)
