@@ -90,7 +90,6 @@ def test_no_vertex_sinks_far_into_the_table(hard_tshirt_snapshots):
         assert cell.vertices[:, 2].min() > -0.01
 
 
-
 def test_a_restored_state_moves_as_the_live_one():
     # The solver's warm start is part of the state: without it a restored cloth leaves the live one's path
     # within a pull, and an evaluation (which restores each scene) and a trial of the same seed differ.
